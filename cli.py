@@ -1,0 +1,166 @@
+"""The ``sgcrl-mini`` command line: a thin layer over ``sgcrl_mini`` and ``tasks``.
+
+JAX is imported inside the commands that train, so ``--help`` and ``tasks`` answer at once. Every mistake on
+the command line gets one line on stderr that names the problem and the allowed values, and exit code 2.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+import tasks
+
+console = Console()
+
+
+class App(typer.Typer):
+    """A Typer app whose usage errors are one plain line (``error: ...``) with exit code 2."""
+
+    def __call__(self, *args, **kwargs):
+        try:
+            code = super().__call__(*args, standalone_mode=False, **kwargs)
+        except typer.Abort:
+            print("aborted", file=sys.stderr)
+            sys.exit(130)
+        except Exception as error:
+            # Click's usage errors (vendored inside newer Typer releases) carry format_message and exit_code 2.
+            if getattr(error, "exit_code", None) != 2 or not hasattr(error, "format_message"):
+                raise
+            print(f"error: {error.format_message()}", file=sys.stderr)
+            sys.exit(2)
+        sys.exit(code if isinstance(code, int) else 0)
+
+
+app = App(help="Single-goal contrastive RL: explore from one hard goal, no reward, no curriculum.",
+          add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False)
+
+
+def fail(message: str) -> None:
+    """Print one error line and exit with code 2."""
+    print(f"error: {message}", file=sys.stderr)
+    raise typer.Exit(2)
+
+
+@app.command("tasks")
+def list_tasks() -> None:
+    """List the tasks: dimensions, episode length and the single goal s*."""
+    table = Table(title="sgcrl-mini tasks")
+    for column in ("name", "obs/goal/action dims", "T", "start", "single goal s*"):
+        table.add_column(column, no_wrap=True)
+    for task in tasks.TASKS.values():
+        dims = f"{task.obs_dim}/{task.goal_dim}/{task.action_dim}"
+        table.add_row(task.name, dims, str(task.episode_length), str(task.start), str(task.goal))
+    console.print(table)
+    for task in tasks.TASKS.values():
+        console.print(f"[bold]{task.name}[/]: {task.description}")
+
+
+def default_run_dir(task: str, preset: str, explore: str, seed: int) -> Path:
+    """``runs/TASK-PRESET[-multi]-seedN``, or the first ``-2``, ``-3``, ... that does not exist yet."""
+    stem = f"{task}-{preset}" + ("" if explore == "single" else f"-{explore}") + f"-seed{seed}"
+    candidate, n = Path("runs") / stem, 2
+    while candidate.exists():
+        candidate, n = Path("runs") / f"{stem}-{n}", n + 1
+    return candidate
+
+
+def parse_hidden(text: Optional[str]) -> Optional[tuple[int, ...]]:
+    if text is None:
+        return None
+    try:
+        sizes = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        fail(f"--hidden must be comma-separated positive integers such as 256,256; got {text!r}")
+    if not sizes or min(sizes) <= 0:
+        fail(f"--hidden must be comma-separated positive integers such as 256,256; got {text!r}")
+    return sizes
+
+
+@app.command()
+def train(
+    task: str = typer.Argument(..., help=f"Task to train on: {', '.join(tasks.TASKS)}."),
+    preset: str = typer.Option("default", help="'paper' = the paper's settings exactly; 'default' = fast on a CPU."),
+    seed: int = typer.Option(0, min=0, help="Seed of everything."),
+    steps: Optional[int] = typer.Option(None, min=1, help="Environment steps to train for [preset's]."),
+    explore: str = typer.Option("single", help="'single' = command s* every episode (SGCRL); 'multi' = sampled."),
+    actor_goals: str = typer.Option("mixed", help="Actor-loss goals: 'mixed' = future + rolled; 'single' = s*."),
+    critic: str = typer.Option("inner", help="'inner' = φ(s,a)·ψ(g); 'monolithic' = the Q(s,a,g) ablation."),
+    entropy: str = typer.Option("off", help="'off' = α = 0 as released; 'adaptive' = target entropy 0."),
+    updates_per_env_step: Optional[float] = typer.Option(None,
+                                                         help="Gradient updates per env step [preset's]."),
+    batch_size: Optional[int] = typer.Option(None, min=2, help="Minibatch size B [preset's]."),
+    num_envs: Optional[int] = typer.Option(None, min=1, help="Parallel environments [preset's]."),
+    hidden: Optional[str] = typer.Option(None, help="Hidden sizes, e.g. 256,256 [preset's]."),
+    eval_every: Optional[int] = typer.Option(None, min=1, help="Evaluate every this many env steps."),
+    eval_episodes: Optional[int] = typer.Option(None, min=1, help="Episodes per evaluation."),
+    warmup_steps: Optional[int] = typer.Option(None, min=0, help="Uniform-random transitions before updates."),
+    out: Optional[Path] = typer.Option(None, help="Run directory [runs/TASK-PRESET-seedN]."),
+    force: bool = typer.Option(False, "--force", help="Overwrite the run directory if it exists."),
+) -> None:
+    """Train SGCRL on TASK and write a run directory (config, metrics, episodes, checkpoint, summary)."""
+    import sgcrl_mini
+
+    try:
+        config = sgcrl_mini.make_config(
+            preset, task=task, seed=seed, env_steps=steps, explore=explore, actor_goals=actor_goals,
+            critic=critic, entropy=entropy, updates_per_env_step=updates_per_env_step, batch_size=batch_size,
+            num_envs=num_envs, hidden=parse_hidden(hidden), eval_every=eval_every, eval_episodes=eval_episodes,
+            warmup_steps=warmup_steps)
+    except ValueError as error:
+        fail(str(error))
+    run_dir = out if out is not None else default_run_dir(task, preset, explore, seed)
+    try:
+        sgcrl_mini.prepare_run_dir(run_dir, force=force)
+    except FileExistsError as error:
+        fail(str(error))
+
+    console.print(f"[bold]sgcrl-mini[/] training [cyan]{task}[/] ({preset} preset, seed {seed}) -> {run_dir}")
+    summary = run_with_progress(sgcrl_mini, config, run_dir)
+    print_summary(summary, run_dir)
+
+
+def run_with_progress(sgcrl_mini, config, run_dir: Path) -> dict:
+    """Train under a live display: a progress bar of env steps and a line of learning statistics."""
+    from rich.console import Group
+    from rich.live import Live
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.text import Text
+
+    progress = Progress(TextColumn("env steps"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                        console=console)
+    bar = progress.add_task("train", total=config.env_steps)
+    stats = Text("warm-up: uniform random actions")
+
+    def show(p) -> None:
+        m = p.metrics
+        first = p.first_success_episode if p.first_success_episode is not None else "-"
+        stats.plain = (f"episodes {p.episodes:,} | eval success {fmt(p.eval_success)} | first success episode "
+                       f"{first} | critic loss {fmt(m.get('critic_loss'))} | accuracy "
+                       f"{fmt(m.get('categorical_accuracy'))} | {p.env_steps_per_s:,.0f} env steps/s | "
+                       f"{p.updates_per_s:,.0f} updates/s")
+        progress.update(bar, completed=p.env_steps)
+
+    with Live(Group(progress, stats), console=console, refresh_per_second=4):
+        return sgcrl_mini.train(config, run_dir, on_progress=show)
+
+
+def fmt(value: Optional[float]) -> str:
+    return "-" if value is None else f"{value:.3g}"
+
+
+def print_summary(summary: dict, run_dir: Path) -> None:
+    table = Table(title=f"summary ({run_dir / 'summary.json'})", show_header=False)
+    for key in ("task", "seed", "env_steps", "episodes", "updates", "wall_s", "first_success_episode",
+                "final_eval_success", "best_eval_success", "cells_visited", "closest_goal_distance_cells"):
+        table.add_row(key, str(summary.get(key)))
+    console.print(table)
+
+
+if __name__ == "__main__":
+    app()

@@ -1,0 +1,741 @@
+"""Single-goal contrastive RL (SGCRL; Liu, Tang & Eysenbach, NeurIPS 2024), in plain JAX.
+
+Read next to the paper (``single_goal_crl.tex``). The sections follow it:
+
+1. ``Config``: the hyperparameters of ``tab:hyperparameters``, and the presets.
+2. The episode buffer and geometric future goals (§Contrastive RL: "sampling a future state s_f = s_{t+Δ}").
+3. The critic: the inner product φ(s, a)·ψ(g), and the monolithic Q(s, a, g) ablation (``fig:monolithic``).
+4. The critic loss, Eq. ``eq:critic-loss``: InfoNCE over the B×B logits plus 0.01·logsumexp².
+5. The actor and its loss, Eq. ``eq:actor-loss``.
+6. One pure, jitted update of ``(state, batch, key)``; K of them fused with ``lax.scan``.
+7. Alg. ``alg:ours``: collect with the single goal s*, update, evaluate on s*.
+
+The one idea of the paper is in ``collect_episodes``: every exploration episode is commanded with the same
+hard goal s*. That goal never enters a loss: the critic learns from future states of the agent's own episodes,
+and the actor from those and from other rows' future states.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+import tasks
+
+# ==============================================================================================================
+# 1. Configuration (tab:hyperparameters)
+
+
+def _param(default: Any, help: str) -> Any:
+    return field(default=default, metadata={"help": help})
+
+
+CRITICS = ("inner", "monolithic")
+EXPLORE_MODES = ("single", "multi")
+ACTOR_GOALS = ("mixed", "single")
+ENTROPY_MODES = ("off", "adaptive")
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything that defines a run. The defaults are the paper's (``tab:hyperparameters``, SPEC §3-§5)."""
+
+    task: str = _param("spiral", "Task name (see `sgcrl-mini tasks`).")
+    seed: int = _param(0, "Seed of everything: network init, sampling, environment noise.")
+    env_steps: int = _param(2_000_000, "Environment steps to train for, all parallel envs together.")
+    num_envs: int = _param(4, "Parallel environments collecting in lockstep (the release runs 4 actors).")
+    explore: str = _param("single", "Goal of each exploration episode: 'single' = s* (SGCRL), 'multi' = sampled.")
+    actor_goals: str = _param("mixed", "Actor-loss goals: 'mixed' = half future, half rolled; 'single' = s*.")
+    critic: str = _param("inner", "Critic: 'inner' = φ(s,a)·ψ(g); 'monolithic' = one MLP Q(s,a,g).")
+    entropy: str = _param("off", "Entropy coefficient α: 'off' = 0 as released; 'adaptive' = target entropy 0.")
+    batch_size: int = _param(256, "Minibatch size B: rows of the B×B logits matrix.")
+    learning_rate: float = _param(3e-4, "Adam learning rate (critic, actor and α).")
+    adam_eps: float = _param(1e-7, "Adam epsilon (the release's 1e-7, not optax's 1e-8).")
+    gamma: float = _param(0.99, "Discount γ: future goals are s_{t+Δ} with Δ ~ Geom(1-γ), truncated.")
+    hidden: tuple[int, ...] = _param((256, 256), "Hidden layer sizes of φ, ψ and the policy.")
+    repr_dim: int = _param(64, "Dimension of the representations φ(s,a) and ψ(g).")
+    logsumexp_coef: float = _param(0.01, "Weight of the logsumexp² regulariser in the critic loss.")
+    warmup_steps: int = _param(10_000, "Uniform-random transitions collected before the first update.")
+    buffer_steps: int = _param(1_000_000, "Replay capacity in transitions (whole episodes, FIFO).")
+    updates_per_env_step: float = _param(1.0, "Gradient updates per environment step (the replay ratio).")
+    updates_per_call: int = _param(50, "Updates fused into one jitted call with lax.scan (speed only).")
+    eval_every: int = _param(10_000, "Evaluate the deterministic policy on s* every this many env steps.")
+    eval_episodes: int = _param(10, "Episodes per evaluation.")
+    checkpoint_every: int = _param(100_000, "Write a checkpoint every this many env steps (and at the end).")
+
+    def __post_init__(self):
+        choices = {"explore": EXPLORE_MODES, "actor_goals": ACTOR_GOALS, "critic": CRITICS, "entropy": ENTROPY_MODES}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}")
+        tasks.get_task(self.task)
+        positive = ["env_steps", "num_envs", "batch_size", "repr_dim", "updates_per_call", "eval_every",
+                    "eval_episodes", "checkpoint_every", "buffer_steps"]
+        for name in positive:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+                raise ValueError(f"{name} must be a positive integer; got {value!r}")
+        if not self.hidden or any(not isinstance(h, int) or h <= 0 for h in self.hidden):
+            raise ValueError(f"hidden must be positive integers; got {self.hidden!r}")
+        if self.warmup_steps < 0:
+            raise ValueError(f"warmup_steps must be >= 0; got {self.warmup_steps!r}")
+        if not 0 < self.gamma < 1:
+            raise ValueError(f"gamma must be in (0, 1); got {self.gamma!r}")
+        if not self.learning_rate > 0 or not self.adam_eps > 0:
+            raise ValueError("learning_rate and adam_eps must be > 0")
+        if not self.updates_per_env_step > 0:
+            raise ValueError(f"updates_per_env_step must be > 0; got {self.updates_per_env_step!r}")
+        if self.buffer_steps < self.warmup_steps:
+            raise ValueError(f"buffer_steps ({self.buffer_steps}) must be >= warmup_steps ({self.warmup_steps})")
+
+    @classmethod
+    def help(cls, name: str) -> str:
+        return next(f.metadata["help"] for f in dataclasses.fields(cls) if f.name == name)
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> Config:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown config fields: {', '.join(sorted(unknown))}")
+        data = dict(data)
+        if "hidden" in data:
+            data["hidden"] = tuple(data["hidden"])
+        return cls(**data)
+
+
+# `paper` is tab:hyperparameters exactly: one update of batch 256 per environment step. `default` changes only
+# engineering knobs (parallel envs, replay ratio, fusion) that make the same algorithm cheaper on a CPU;
+# BENCHMARKS.md records the measurements behind it.
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "default": {"num_envs": 16, "updates_per_env_step": 0.25, "env_steps": 1_000_000},
+}
+
+
+def make_config(preset: str = "default", **overrides: Any) -> Config:
+    """The preset's config with ``overrides`` applied (``None`` values are ignored)."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; allowed: {', '.join(PRESETS)}")
+    values = {**PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None}}
+    return Config(**values)
+
+
+# ==============================================================================================================
+# 2. The episode buffer and geometric future goals (SPEC §3)
+
+
+class EpisodeBuffer(NamedTuple):
+    """Whole episodes, FIFO. ``observations[e, k]`` is s_k of stored episode e, k = 0..T."""
+
+    observations: jax.Array  # (capacity, T + 1, obs_dim)
+    actions: jax.Array  # (capacity, T, action_dim)
+    commanded_goals: jax.Array  # (capacity, goal_dim): the goal the episode was collected with
+    size: jax.Array  # () int32: number of stored episodes
+    insert_at: jax.Array  # () int32: slot of the next episode
+
+
+class Batch(NamedTuple):
+    state: jax.Array  # (B, obs_dim): s_t
+    action: jax.Array  # (B, action_dim): a_t
+    future_state: jax.Array  # (B, obs_dim): s_{t+Δ}, the positive goal of row i
+    commanded_goal: jax.Array  # (B, goal_dim): the goal its episode was collected with
+
+
+def init_buffer(capacity: int, episode_length: int, obs_dim: int, action_dim: int) -> EpisodeBuffer:
+    return EpisodeBuffer(
+        observations=jnp.zeros((capacity, episode_length + 1, obs_dim), jnp.float32),
+        actions=jnp.zeros((capacity, episode_length, action_dim), jnp.float32),
+        commanded_goals=jnp.zeros((capacity, obs_dim), jnp.float32),
+        size=jnp.zeros((), jnp.int32),
+        insert_at=jnp.zeros((), jnp.int32),
+    )
+
+
+@partial(jax.jit, donate_argnums=0)
+def add_episodes(buffer: EpisodeBuffer, observations, actions, commanded_goals) -> EpisodeBuffer:
+    """Store N whole episodes, overwriting the oldest when full. observations: (N, T+1, obs_dim)."""
+    capacity = buffer.observations.shape[0]
+    slots = (buffer.insert_at + jnp.arange(observations.shape[0])) % capacity
+    return EpisodeBuffer(
+        observations=buffer.observations.at[slots].set(observations),
+        actions=buffer.actions.at[slots].set(actions),
+        commanded_goals=buffer.commanded_goals.at[slots].set(commanded_goals),
+        size=jnp.minimum(buffer.size + observations.shape[0], capacity),
+        insert_at=(buffer.insert_at + observations.shape[0]) % capacity,
+    )
+
+
+def future_offsets(key: jax.Array, horizon: jax.Array, gamma: float) -> jax.Array:
+    """Δ in {1, ..., horizon} with P(Δ = k) ∝ γ^k: strictly future, truncated at the episode end and
+    renormalised (SPEC §3.2, §8 item 5). Inverse CDF of F(k) = (1 - γ^k) / (1 - γ^horizon). Same shape as
+    ``horizon``."""
+    u = jax.random.uniform(key, horizon.shape)
+    total = 1.0 - gamma ** horizon.astype(jnp.float32)
+    delta = jnp.floor(jnp.log1p(-u * total) / jnp.log(gamma)).astype(jnp.int32) + 1
+    return jnp.clip(delta, 1, horizon)
+
+
+def sample_batch(buffer: EpisodeBuffer, key: jax.Array, batch_size: int, gamma: float) -> Batch:
+    """B rows (s_t, a_t, s_{t+Δ}), each from an independently drawn episode (SPEC §3.3 item 4), so that the
+    other rows' future states are negatives drawn from the marginal over future states."""
+    key_episode, key_time, key_offset = jax.random.split(key, 3)
+    episode_length = buffer.actions.shape[1]
+    episode = jax.random.randint(key_episode, (batch_size,), 0, buffer.size)
+    t = jax.random.randint(key_time, (batch_size,), 0, episode_length)
+    future_t = t + future_offsets(key_offset, episode_length - t, gamma)
+    return Batch(
+        state=buffer.observations[episode, t],
+        action=buffer.actions[episode, t],
+        future_state=buffer.observations[episode, future_t],
+        commanded_goal=buffer.commanded_goals[episode],
+    )
+
+
+# ==============================================================================================================
+# 3. Networks: plain JAX MLPs (SPEC §4)
+
+Params = dict[str, Any]
+
+
+def glorot_uniform(key, fan_in, fan_out):
+    limit = math.sqrt(6.0 / (fan_in + fan_out))
+    return jax.random.uniform(key, (fan_in, fan_out), jnp.float32, -limit, limit)
+
+
+def lecun_uniform(key, fan_in, fan_out):
+    limit = math.sqrt(3.0 / fan_in)
+    return jax.random.uniform(key, (fan_in, fan_out), jnp.float32, -limit, limit)
+
+
+def init_mlp(key: jax.Array, sizes: list[int], init=glorot_uniform) -> list[Params]:
+    """Layers ``sizes[0] -> sizes[1] -> ...``, weights from ``init``, biases 0."""
+    keys = jax.random.split(key, len(sizes) - 1)
+    return [{"w": init(k, n_in, n_out), "b": jnp.zeros(n_out)} for k, n_in, n_out in zip(keys, sizes, sizes[1:])]
+
+
+def mlp(layers: list[Params], x: jax.Array, activate_final: bool = False) -> jax.Array:
+    for i, layer in enumerate(layers):
+        x = x @ layer["w"] + layer["b"]
+        if i < len(layers) - 1 or activate_final:
+            x = jax.nn.relu(x)
+    return x
+
+
+def init_critic(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -> Params:
+    """φ: (s, a) -> R^d and ψ: g -> R^d (inner), or Q: (s, a, g) -> R (monolithic); Glorot init."""
+    key_sa, key_g = jax.random.split(key)
+    hidden = list(config.hidden)
+    if config.critic == "inner":
+        return {
+            "sa_encoder": init_mlp(key_sa, [obs_dim + action_dim, *hidden, config.repr_dim]),
+            "g_encoder": init_mlp(key_g, [obs_dim, *hidden, config.repr_dim]),
+        }
+    return {"q": init_mlp(key_sa, [2 * obs_dim + action_dim, *hidden, 1])}
+
+
+def critic_logits(params: Params, state, action, goal) -> jax.Array:
+    """``logits[i, j] = f(s_i, a_i, g_j)`` for every row i and goal j. (B, B)."""
+    sa = jnp.concatenate([state, action], axis=-1)
+    if "q" in params:  # monolithic: B² forward rows (why the paper dropped to B = 32 for it)
+        batch = state.shape[0]
+        pairs = jnp.concatenate(
+            [jnp.broadcast_to(sa[:, None], (batch, batch, sa.shape[-1])),
+             jnp.broadcast_to(goal[None, :], (batch, batch, goal.shape[-1]))], axis=-1)
+        return mlp(params["q"], pairs)[..., 0]
+    sa_repr = mlp(params["sa_encoder"], sa)  # (B, d)
+    g_repr = mlp(params["g_encoder"], goal)  # (B, d)
+    return sa_repr @ g_repr.T  # logits[i, j] = φ(s_i, a_i)·ψ(g_j)
+
+
+def critic_value(params: Params, state, action, goal) -> jax.Array:
+    """The diagonal ``f(s_i, a_i, g_i)`` alone, without the B×B matrix. (B,)."""
+    sa = jnp.concatenate([state, action], axis=-1)
+    if "q" in params:
+        return mlp(params["q"], jnp.concatenate([sa, goal], axis=-1))[:, 0]
+    return jnp.sum(mlp(params["sa_encoder"], sa) * mlp(params["g_encoder"], goal), axis=-1)
+
+
+def init_policy(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -> Params:
+    """π(a | s, g): MLP on concat(s, g) with ReLU after every hidden layer, then a tanh-Gaussian head;
+    LeCun-uniform weights, zero biases (SPEC §4)."""
+    key_torso, key_mean, key_std = jax.random.split(key, 3)
+    width = config.hidden[-1]
+    return {
+        "torso": init_mlp(key_torso, [2 * obs_dim, *config.hidden], lecun_uniform),
+        "mean": init_mlp(key_mean, [width, action_dim], lecun_uniform),
+        "std": init_mlp(key_std, [width, action_dim], lecun_uniform),
+    }
+
+
+def policy_gaussian(params: Params, state, goal) -> tuple[jax.Array, jax.Array]:
+    """Mean and std of the pre-tanh Gaussian: mean soft-clipped to ±10, std = softplus + 1e-6."""
+    h = mlp(params["torso"], jnp.concatenate([state, goal], axis=-1), activate_final=True)
+    mean = 10.0 * jnp.tanh(mlp(params["mean"], h) / 10.0)
+    std = jax.nn.softplus(mlp(params["std"], h)) + 1e-6
+    return mean, std
+
+
+def sample_action(params: Params, state, goal, key) -> tuple[jax.Array, jax.Array]:
+    """a = tanh(u), u ~ N(mean, std), reparameterised; returns (action, log π(a | s, g))."""
+    mean, std = policy_gaussian(params, state, goal)
+    noise = jax.random.normal(key, mean.shape)
+    u = mean + std * noise
+    gaussian_log_prob = -0.5 * noise**2 - jnp.log(std) - 0.5 * jnp.log(2 * jnp.pi)
+    # log |d tanh(u)/du| = log(1 - tanh(u)^2), written stably.
+    log_det = 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
+    return jnp.tanh(u), jnp.sum(gaussian_log_prob - log_det, axis=-1)
+
+
+def greedy_action(params: Params, state, goal) -> jax.Array:
+    """The evaluation action: the mode tanh(mean) (SPEC §4)."""
+    return jnp.tanh(policy_gaussian(params, state, goal)[0])
+
+
+# ==============================================================================================================
+# 4. The critic loss, Eq. (eq:critic-loss)
+
+
+def critic_loss(critic_params: Params, batch: Batch, config: Config) -> tuple[jax.Array, dict]:
+    """mean_i [ -L_ii + LSE_i + 0.01·LSE_i² ] with LSE_i = logsumexp_j L_ij over goals (SPEC §5)."""
+    logits = critic_logits(critic_params, batch.state, batch.action, batch.future_state)  # (B, B)
+    logsumexp = jax.nn.logsumexp(logits, axis=1)  # (B,): over goals, for each (s, a) row
+    positives = jnp.diag(logits)
+    loss = jnp.mean(-positives + logsumexp + config.logsumexp_coef * logsumexp**2)
+    batch_size = logits.shape[0]
+    identity = jnp.eye(batch_size)
+    metrics = {
+        "critic_loss": loss,
+        "categorical_accuracy": jnp.mean(jnp.argmax(logits, axis=1) == jnp.arange(batch_size)),
+        "binary_accuracy": jnp.mean((logits > 0) == identity),
+        "logits_pos": jnp.mean(positives),
+        "logits_neg": jnp.sum(logits * (1 - identity)) / (batch_size * (batch_size - 1)),
+        "logsumexp": jnp.mean(logsumexp**2),
+    }
+    return loss, metrics
+
+
+# ==============================================================================================================
+# 5. The actor loss, Eq. (eq:actor-loss)
+
+
+def actor_goals(batch: Batch, config: Config) -> tuple[jax.Array, jax.Array]:
+    """(states, goals) the actor is trained on.
+
+    'mixed' (as released): 2B rows, [s; s] against [future goals; goals rolled by one row], so that row
+    B + i is asked to reach g_{i-1}, another episode's future state. 'single' (the ablation of
+    ``fig:ablations``): B rows, each with its episode's commanded goal s*."""
+    if config.actor_goals == "single":
+        return batch.state, batch.commanded_goal
+    rolled = jnp.roll(batch.future_state, 1, axis=0)  # rolled[i] = g_{i-1}
+    return (jnp.concatenate([batch.state, batch.state]),
+            jnp.concatenate([batch.future_state, rolled]))
+
+
+def actor_loss(policy_params: Params, critic_params: Params, log_alpha: jax.Array, batch: Batch,
+               key: jax.Array, config: Config) -> tuple[jax.Array, dict]:
+    """mean_k [ α·log π(a_k | s_k, g_k) - f(s_k, a_k, g_k) ], a_k ~ π(· | s_k, g_k) reparameterised.
+
+    Only the diagonal of the critic is needed: each row is scored against its own goal."""
+    states, goals = actor_goals(batch, config)
+    actions, log_prob = sample_action(policy_params, states, goals, key)
+    values = critic_value(critic_params, states, actions, goals)
+    alpha = jnp.exp(log_alpha) if config.entropy == "adaptive" else 0.0
+    loss = jnp.mean(alpha * log_prob - values)
+    _, std = policy_gaussian(policy_params, states, goals)
+    metrics = {"actor_loss": loss, "entropy": -jnp.mean(log_prob), "policy_std": jnp.mean(std)}
+    return loss, metrics
+
+
+def alpha_loss(log_alpha: jax.Array, entropy: jax.Array, target_entropy: float = 0.0) -> jax.Array:
+    """α·(H - target): α shrinks while the entropy H is above target (adaptive option, SPEC §5)."""
+    return jnp.exp(log_alpha) * jax.lax.stop_gradient(entropy - target_entropy)
+
+
+# ==============================================================================================================
+# 6. The update
+
+
+class TrainState(NamedTuple):
+    critic_params: Params
+    policy_params: Params
+    log_alpha: jax.Array
+    critic_opt_state: Any
+    policy_opt_state: Any
+    alpha_opt_state: Any
+
+
+def make_optimizer(config: Config) -> optax.GradientTransformation:
+    return optax.adam(config.learning_rate, eps=config.adam_eps)
+
+
+def init_train_state(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -> TrainState:
+    key_critic, key_policy = jax.random.split(key)
+    optimizer = make_optimizer(config)
+    critic_params = init_critic(key_critic, config, obs_dim, action_dim)
+    policy_params = init_policy(key_policy, config, obs_dim, action_dim)
+    log_alpha = jnp.zeros(())  # α = 1 at the start of the adaptive option; unused when entropy is 'off'
+    return TrainState(critic_params, policy_params, log_alpha,
+                      optimizer.init(critic_params), optimizer.init(policy_params), optimizer.init(log_alpha))
+
+
+def update(state: TrainState, batch: Batch, key: jax.Array, config: Config) -> tuple[TrainState, dict]:
+    """One SGD step on the critic and the actor (and α). The actor is scored by the pre-update critic."""
+    optimizer = make_optimizer(config)
+    critic_grads, critic_metrics = jax.grad(critic_loss, has_aux=True)(state.critic_params, batch, config)
+    policy_grads, actor_metrics = jax.grad(actor_loss, has_aux=True)(
+        state.policy_params, state.critic_params, state.log_alpha, batch, key, config)
+
+    critic_updates, critic_opt_state = optimizer.update(critic_grads, state.critic_opt_state)
+    policy_updates, policy_opt_state = optimizer.update(policy_grads, state.policy_opt_state)
+    log_alpha, alpha_opt_state = state.log_alpha, state.alpha_opt_state
+    if config.entropy == "adaptive":
+        alpha_grad = jax.grad(alpha_loss)(state.log_alpha, actor_metrics["entropy"])
+        alpha_update, alpha_opt_state = optimizer.update(alpha_grad, state.alpha_opt_state)
+        log_alpha = optax.apply_updates(state.log_alpha, alpha_update)
+
+    new_state = TrainState(
+        critic_params=optax.apply_updates(state.critic_params, critic_updates),
+        policy_params=optax.apply_updates(state.policy_params, policy_updates),
+        log_alpha=log_alpha,
+        critic_opt_state=critic_opt_state,
+        policy_opt_state=policy_opt_state,
+        alpha_opt_state=alpha_opt_state,
+    )
+    alpha = jnp.exp(state.log_alpha) if config.entropy == "adaptive" else jnp.zeros(())
+    return new_state, {**critic_metrics, **actor_metrics, "alpha": alpha}
+
+
+@partial(jax.jit, static_argnames=("config", "num_updates"))
+def train_steps(state: TrainState, buffer: EpisodeBuffer, key: jax.Array, config: Config,
+                num_updates: int) -> tuple[TrainState, dict]:
+    """``num_updates`` updates fused with ``lax.scan``, each on a fresh batch sampled inside the jit.
+    Returns the new state and the metrics averaged over the updates."""
+
+    def one_update(state, key):
+        key_batch, key_update = jax.random.split(key)
+        batch = sample_batch(buffer, key_batch, config.batch_size, config.gamma)
+        return update(state, batch, key_update, config)
+
+    state, metrics = jax.lax.scan(one_update, state, jax.random.split(key, num_updates))
+    return state, jax.tree.map(jnp.mean, metrics)
+
+
+policy_sample = jax.jit(lambda params, state, goal, key: sample_action(params, state, goal, key)[0])
+policy_greedy = jax.jit(greedy_action)
+
+
+# ==============================================================================================================
+# 7. Algorithm 1: collect with the single goal s*, update, evaluate
+
+
+class Episodes(NamedTuple):
+    observations: np.ndarray  # (N, T + 1, obs_dim)
+    actions: np.ndarray  # (N, T, action_dim)
+    commanded_goals: np.ndarray  # (N, goal_dim)
+    success: np.ndarray  # (N,) bool: within the success radius at some step after an action
+    min_distance: np.ndarray  # (N,) closest Euclidean distance to the commanded goal
+
+
+def collect_episodes(envs: tasks.PointMaze, act: Callable[[np.ndarray, np.ndarray, int], np.ndarray],
+                     multi_goal: bool) -> Episodes:
+    """Run one episode in each env. ``act(states, goals, t)`` gives the actions.
+
+    This is the line of Alg. 1 that makes SGCRL: unless ``multi_goal``, every env is commanded with s*."""
+    states, goals = envs.reset(multi_goal=multi_goal)
+    episode_length = envs.task.episode_length
+    observations = [states]
+    actions = []
+    success = np.zeros(envs.num_envs, bool)
+    min_distance = np.linalg.norm(goals - states, axis=-1)
+    for t in range(episode_length):
+        action = np.asarray(act(states, goals, t), dtype=np.float64)
+        states, reached = envs.step(action)
+        observations.append(states)
+        actions.append(action)
+        success |= reached
+        min_distance = np.minimum(min_distance, np.linalg.norm(goals - states, axis=-1))
+    return Episodes(np.stack(observations, 1), np.stack(actions, 1), goals, success, min_distance)
+
+
+def evaluate(policy_params: Params, task: tasks.MazeTask, envs: tasks.PointMaze) -> dict:
+    """Success of the deterministic policy, commanded with s* from the fixed start (SPEC §6.1, §8 item 11)."""
+    episodes = collect_episodes(envs, lambda s, g, t: policy_greedy(policy_params, s, g), multi_goal=False)
+    final_cells = envs.cells(episodes.observations[:, -1])
+    return {
+        "eval/success": float(episodes.success.mean()),
+        "eval/min_distance": float(episodes.min_distance.mean()),
+        "eval/final_goal_distance_cells": float(np.mean(goal_distance_cells(task)[final_cells])),
+    }
+
+
+def goal_distance_cells(task: tasks.MazeTask) -> np.ndarray:
+    """Maze (BFS) distance, in cells, from every flat cell index to the cell of s*; large where unreachable."""
+    walls = task.walls
+    goal_cell = tuple(tasks.cell_of(task.single_goal, walls.shape))
+    dist = tasks.maze_distances(walls, goal_cell).astype(np.float64).ravel()
+    dist[dist < 0] = np.inf
+    return dist
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Run directory: config.json, metrics.jsonl, episodes.csv, checkpoint.npz + checkpoint.json, summary.json.
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=2)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def pytree_to_arrays(tree: Any) -> dict[str, np.ndarray]:
+    """Flatten a pytree to ``{path string: array}``, the npz layout of a checkpoint."""
+    leaves, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return {jax.tree_util.keystr(path): np.asarray(leaf) for path, leaf in leaves}
+
+
+def arrays_to_pytree(arrays: dict[str, np.ndarray], template: Any) -> Any:
+    """Inverse of ``pytree_to_arrays`` against a template of the same structure; checks names and shapes."""
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
+    missing = [jax.tree_util.keystr(p) for p, _ in leaves if jax.tree_util.keystr(p) not in arrays]
+    if missing:
+        raise ValueError(f"checkpoint lacks {len(missing)} arrays, e.g. {missing[0]}")
+    restored = []
+    for path, leaf in leaves:
+        name = jax.tree_util.keystr(path)
+        value = arrays[name]
+        if value.shape != np.shape(leaf):
+            raise ValueError(f"checkpoint array {name} has shape {value.shape}, expected {np.shape(leaf)}")
+        restored.append(jnp.asarray(value, dtype=jnp.asarray(leaf).dtype))
+    return jax.tree_util.tree_unflatten(treedef, restored)
+
+
+def save_checkpoint(run_dir: Path, tree: Any, meta: dict) -> None:
+    """``checkpoint.npz`` (arrays keyed by pytree path; never pickle) and ``checkpoint.json`` (metadata),
+    each written to a temporary name, synced, then renamed."""
+    tmp = run_dir / "checkpoint.npz.tmp"
+    with open(tmp, "wb") as f:
+        np.savez(f, **pytree_to_arrays(tree))
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, run_dir / "checkpoint.npz")
+    write_json_atomic(run_dir / "checkpoint.json", meta)
+
+
+def load_checkpoint(run_dir: Path, template: Any) -> tuple[Any, dict]:
+    """The pytree saved by ``save_checkpoint`` (shaped like ``template``) and its metadata."""
+    with np.load(run_dir / "checkpoint.npz", allow_pickle=False) as data:
+        arrays = {name: data[name] for name in data.files}
+    meta = json.loads((run_dir / "checkpoint.json").read_text())
+    return arrays_to_pytree(arrays, template), meta
+
+
+def load_policy(run_dir: Path) -> tuple[Config, Params]:
+    """The config and policy parameters of a finished or checkpointed run."""
+    config = Config.from_json(json.loads((Path(run_dir) / "config.json").read_text()))
+    task = tasks.get_task(config.task)
+    template = init_train_state(jax.random.key(0), config, task.obs_dim, task.action_dim)
+    state, _ = load_checkpoint(Path(run_dir), {"train_state": template})
+    return config, state["train_state"].policy_params
+
+
+def prepare_run_dir(run_dir: Path, force: bool) -> None:
+    """Create ``run_dir``; refuse an existing non-empty one unless ``force`` (then its run files are removed)."""
+    run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise FileExistsError(f"{run_dir} exists and is not a directory")
+    if run_dir.exists() and any(run_dir.iterdir()):
+        if not force:
+            raise FileExistsError(f"run directory {run_dir} already exists; pass --force to overwrite it "
+                                  "or --out to choose another")
+        for name in RUN_FILES:
+            (run_dir / name).unlink(missing_ok=True)
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+
+RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "checkpoint.npz", "checkpoint.json", "summary.json")
+EPISODE_COLUMNS = ("episode", "env_steps", "success", "min_distance", "closest_goal_distance_cells")
+
+
+# --------------------------------------------------------------------------------------------------------------
+# The loop
+
+
+class Progress(NamedTuple):
+    """What the loop reports after every round of episodes (the CLI draws it)."""
+
+    env_steps: int
+    total_env_steps: int
+    episodes: int
+    updates: int
+    first_success_episode: int | None
+    eval_success: float | None
+    metrics: dict
+    env_steps_per_s: float
+    updates_per_s: float
+
+
+def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress], None] | None = None) -> dict:
+    """Alg. 1 (``alg:ours``). Writes the run directory and returns the summary dict.
+
+    Each round: every one of the ``num_envs`` envs runs one episode, commanded with s* (uniform random actions
+    during warm-up), the episodes go into the buffer, and the learner catches up to ``updates_per_env_step``
+    updates per env step collected so far, in fused calls of ``updates_per_call``."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    task = tasks.get_task(config.task)
+    write_json_atomic(run_dir / "config.json", config.to_json())
+
+    seeds = np.random.SeedSequence(config.seed).spawn(3)
+    envs = task.make_envs(config.num_envs, seeds[0])
+    eval_envs = task.make_envs(config.eval_episodes, seeds[1])
+    action_rng = np.random.default_rng(seeds[2])
+    key = jax.random.key(config.seed)
+    key, key_init = jax.random.split(key)
+    state = init_train_state(key_init, config, task.obs_dim, task.action_dim)
+    episode_length = task.episode_length
+    capacity = max(config.buffer_steps // (episode_length + 1), config.num_envs)
+    buffer = init_buffer(capacity, episode_length, task.obs_dim, task.action_dim)
+
+    distance_to_goal = goal_distance_cells(task)
+    visited = np.zeros(task.walls.size, bool)
+    env_steps = episodes = updates = 0
+    update_debt = 0.0
+    first_success_episode = None
+    best_eval = 0.0
+    last_eval: dict = {}
+    metrics: dict = {}
+    next_eval = config.eval_every
+    next_checkpoint = config.checkpoint_every
+    train_successes: list[bool] = []
+    timings = {"collect": 0.0, "update": 0.0, "evaluate": 0.0, "log": 0.0}
+    steps_per_round = config.num_envs * episode_length
+    start = time.perf_counter()
+
+    def policy_act(states, goals, t, keys):
+        return policy_sample(state.policy_params, states, goals, keys[t])
+
+    def random_act(states, goals, t):
+        return action_rng.uniform(-1.0, 1.0, size=(config.num_envs, task.action_dim))
+
+    metrics_file = open(run_dir / "metrics.jsonl", "a")
+    episodes_file = open(run_dir / "episodes.csv", "a", newline="")
+    episode_writer = csv.writer(episodes_file)
+    episode_writer.writerow(EPISODE_COLUMNS)
+    try:
+        while env_steps < config.env_steps:
+            tick = time.perf_counter()
+            if env_steps < config.warmup_steps:
+                act = random_act
+            else:
+                key, key_round = jax.random.split(key)
+                act = partial(policy_act, keys=jax.random.split(key_round, episode_length))
+            batch = collect_episodes(envs, act, multi_goal=config.explore == "multi")
+            buffer = add_episodes(buffer, batch.observations, batch.actions, batch.commanded_goals)
+            cells = envs.cells(batch.observations)
+            visited[np.unique(cells)] = True
+            closest = distance_to_goal[cells].min(axis=1)
+            timings["collect"] += time.perf_counter() - tick
+
+            tick = time.perf_counter()
+            for i in range(config.num_envs):
+                episodes += 1
+                success = bool(batch.success[i])
+                if success and first_success_episode is None:
+                    first_success_episode = episodes
+                train_successes.append(success)
+                episode_writer.writerow([episodes, env_steps + (i + 1) * episode_length, int(success),
+                                         round(float(batch.min_distance[i]), 4), closest[i]])
+            env_steps += steps_per_round
+            timings["log"] += time.perf_counter() - tick
+
+            tick = time.perf_counter()
+            if env_steps >= config.warmup_steps:
+                update_debt += steps_per_round * config.updates_per_env_step
+                while update_debt >= config.updates_per_call:
+                    key, key_update = jax.random.split(key)
+                    state, metrics = train_steps(state, buffer, key_update, config, config.updates_per_call)
+                    updates += config.updates_per_call
+                    update_debt -= config.updates_per_call
+                jax.block_until_ready(state)
+            timings["update"] += time.perf_counter() - tick
+
+            finished = env_steps >= config.env_steps
+            if env_steps >= next_eval or finished:
+                next_eval += config.eval_every
+                tick = time.perf_counter()
+                last_eval = evaluate(state.policy_params, task, eval_envs)
+                best_eval = max(best_eval, last_eval["eval/success"])
+                timings["evaluate"] += time.perf_counter() - tick
+                tick = time.perf_counter()
+                elapsed = time.perf_counter() - start
+                row = {
+                    "env_steps": env_steps, "episodes": episodes, "updates": updates, "wall_s": round(elapsed, 3),
+                    **last_eval,
+                    "train/success_rate": float(np.mean(train_successes)) if train_successes else 0.0,
+                    "train/cells_visited": int(visited.sum()),
+                    "train/closest_goal_distance_cells": float(distance_to_goal[visited].min()),
+                    "train/first_success_episode": first_success_episode,
+                    **{f"train/{k}": float(v) for k, v in metrics.items()},
+                }
+                train_successes = []
+                metrics_file.write(json.dumps(row) + "\n")
+                metrics_file.flush()
+                episodes_file.flush()
+                timings["log"] += time.perf_counter() - tick
+
+            if env_steps >= next_checkpoint or finished:
+                next_checkpoint += config.checkpoint_every
+                tick = time.perf_counter()
+                save_checkpoint(run_dir, {"train_state": state},
+                                {"env_steps": env_steps, "episodes": episodes, "updates": updates})
+                timings["log"] += time.perf_counter() - tick
+
+            if on_progress is not None:
+                elapsed = time.perf_counter() - start
+                on_progress(Progress(
+                    env_steps=env_steps, total_env_steps=config.env_steps, episodes=episodes, updates=updates,
+                    first_success_episode=first_success_episode, eval_success=last_eval.get("eval/success"),
+                    metrics={k: float(v) for k, v in metrics.items()},
+                    env_steps_per_s=env_steps / elapsed, updates_per_s=updates / elapsed))
+    finally:
+        metrics_file.close()
+        episodes_file.close()
+
+    wall_s = time.perf_counter() - start
+    summary = {
+        "task": config.task,
+        "seed": config.seed,
+        "env_steps": env_steps,
+        "episodes": episodes,
+        "updates": updates,
+        "wall_s": round(wall_s, 3),
+        "first_success_episode": first_success_episode,
+        "final_eval_success": last_eval.get("eval/success"),
+        "best_eval_success": best_eval,
+        "cells_visited": int(visited.sum()),
+        "closest_goal_distance_cells": float(distance_to_goal[visited].min()),
+        "final_metrics": {k: float(v) for k, v in metrics.items()},
+        "time_fractions": {k: round(v / wall_s, 4) for k, v in timings.items()},
+    }
+    write_json_atomic(run_dir / "summary.json", summary)
+    return summary

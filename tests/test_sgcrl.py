@@ -1,0 +1,260 @@
+"""The algorithm's facts (SPEC §3-§5, §9): future goals, batches, networks, losses, the update."""
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import sgcrl_mini as sm
+
+KEY = jax.random.key(0)
+
+
+def small_config(**overrides):
+    return sm.make_config("paper", **{"hidden": (32, 32), "repr_dim": 8, "batch_size": 16, **overrides})
+
+
+def random_batch(batch_size=16, obs_dim=2, seed=0, scale=11.0):
+    """Random rows with states and goals in [0, scale)^obs_dim (the spiral is 11 x 11)."""
+    rng = np.random.default_rng(seed)
+    arrays = [rng.uniform(0, scale, (batch_size, obs_dim)), rng.uniform(-1, 1, (batch_size, 2)),
+              rng.uniform(0, scale, (batch_size, obs_dim)), rng.uniform(0, scale, (batch_size, obs_dim))]
+    return sm.Batch(*(jnp.asarray(a, jnp.float32) for a in arrays))
+
+
+# -------------------------------------------------------------------------------------------- future goals
+
+
+@pytest.mark.parametrize("horizon", [1, 7, 100])
+def test_future_offsets_follow_the_truncated_renormalised_geometric(horizon):
+    gamma, n = 0.99, 400_000
+    deltas = np.asarray(sm.future_offsets(KEY, jnp.full((n,), horizon), gamma))
+    assert deltas.min() >= 1 and deltas.max() <= horizon
+    support = np.arange(1, horizon + 1)
+    pmf = gamma**support / np.sum(gamma**support)
+    empirical = np.bincount(deltas, minlength=horizon + 1)[1:] / n
+    assert np.abs(empirical - pmf).max() < 0.004
+    assert deltas.mean() == pytest.approx(np.sum(support * pmf), rel=0.01)
+
+
+def make_buffer(num_episodes=50, episode_length=10):
+    """Episodes whose observation k of episode e is (e, k), so a sampled row says where it came from."""
+    buffer = sm.init_buffer(num_episodes, episode_length, 2, 2)
+    e, k = np.meshgrid(np.arange(num_episodes), np.arange(episode_length + 1), indexing="ij")
+    observations = np.stack([e, k], -1).astype(np.float32)
+    actions = np.stack([e[:, :-1], k[:, :-1]], -1).astype(np.float32)
+    goals = np.stack([e[:, 0], -np.ones(num_episodes)], -1).astype(np.float32)
+    return sm.add_episodes(buffer, observations, actions, goals)
+
+
+def test_sampled_rows_pair_each_state_with_a_strictly_later_state_of_the_same_episode():
+    batch = sm.sample_batch(make_buffer(), KEY, 4096, 0.99)
+    state, action, future, commanded = (np.asarray(x) for x in batch)
+    assert np.array_equal(state[:, 0], future[:, 0]) and np.array_equal(state[:, 0], commanded[:, 0])
+    assert np.array_equal(state, action)  # a_t is stored with s_t
+    assert np.all(future[:, 1] > state[:, 1]) and np.all(future[:, 1] <= 10)
+    assert len(np.unique(state[:, 0])) == 50  # rows come from independently drawn episodes
+
+
+def test_buffer_is_fifo_over_whole_episodes():
+    buffer = make_buffer(num_episodes=5)
+    assert int(buffer.size) == 5
+    new = np.full((2, 11, 2), 99.0, np.float32)
+    buffer = sm.add_episodes(buffer, new, np.zeros((2, 10, 2), np.float32), np.zeros((2, 2), np.float32))
+    assert int(buffer.size) == 5
+    assert np.asarray(buffer.observations)[:2, 0, 0].tolist() == [99.0, 99.0]  # the oldest two replaced
+    assert np.asarray(buffer.observations)[2:, 0, 0].tolist() == [2.0, 3.0, 4.0]
+
+
+# -------------------------------------------------------------------------------------------- networks
+
+
+def test_glorot_and_lecun_initialisers_have_their_limits():
+    w = np.asarray(sm.glorot_uniform(KEY, 256, 64))
+    limit = math.sqrt(6 / (256 + 64))
+    assert np.abs(w).max() <= limit and np.abs(w).max() > 0.99 * limit
+    w = np.asarray(sm.lecun_uniform(KEY, 256, 2))
+    limit = math.sqrt(3 / 256)
+    assert np.abs(w).max() <= limit and np.abs(w).max() > 0.9 * limit
+
+
+def test_inner_product_critic_shapes_and_logits():
+    config = small_config()
+    params = sm.init_critic(KEY, config, 2, 2)
+    batch = random_batch()
+    logits = sm.critic_logits(params, batch.state, batch.action, batch.future_state)
+    assert logits.shape == (16, 16)
+    sa = sm.mlp(params["sa_encoder"], jnp.concatenate([batch.state, batch.action], -1))
+    g = sm.mlp(params["g_encoder"], batch.future_state)
+    assert np.allclose(logits[3, 5], sa[3] @ g[5], atol=1e-5)
+    diag = sm.critic_value(params, batch.state, batch.action, batch.future_state)
+    assert np.allclose(diag, jnp.diag(logits), atol=1e-5)
+
+
+def test_monolithic_critic_logits_are_q_of_every_row_against_every_goal():
+    config = small_config(critic="monolithic")
+    params = sm.init_critic(KEY, config, 2, 2)
+    batch = random_batch()
+    logits = sm.critic_logits(params, batch.state, batch.action, batch.future_state)
+    assert logits.shape == (16, 16)
+    q_3_5 = sm.mlp(params["q"], jnp.concatenate([batch.state[3], batch.action[3], batch.future_state[5]]))
+    assert np.allclose(logits[3, 5], q_3_5[0], atol=1e-5)
+    diag = sm.critic_value(params, batch.state, batch.action, batch.future_state)
+    assert np.allclose(diag, jnp.diag(logits), atol=1e-5)
+
+
+def test_policy_head_soft_clips_the_mean_and_floors_the_std():
+    config = small_config()
+    params = sm.init_policy(KEY, config, 2, 2)
+    params["mean"][0]["w"] = params["mean"][0]["w"] * 1e4
+    params["std"][0]["w"] = params["std"][0]["w"] * 0 - 1e4
+    batch = random_batch()
+    mean, std = sm.policy_gaussian(params, batch.state, batch.future_state)
+    assert np.abs(mean).max() <= 10.0 and np.abs(mean).max() > 9.0
+    assert np.allclose(std, 1e-6, rtol=1e-3)
+
+
+def test_sampled_log_prob_is_the_tanh_change_of_variables():
+    config = small_config()
+    params = sm.init_policy(KEY, config, 2, 2)
+    batch = random_batch(scale=1.0)  # unsaturated actions, where arctanh is accurate in float32
+    action, log_prob = sm.sample_action(params, batch.state, batch.future_state, KEY)
+    mean, std = sm.policy_gaussian(params, batch.state, batch.future_state)
+    u = np.arctanh(np.clip(np.asarray(action, np.float64), -1 + 1e-7, 1 - 1e-7))
+    normal = -0.5 * ((u - mean) / std) ** 2 - np.log(std) - 0.5 * np.log(2 * np.pi)
+    expected = np.sum(normal - np.log(1 - np.tanh(u) ** 2), -1)
+    assert np.allclose(log_prob, expected, atol=2e-3)
+    assert np.allclose(sm.greedy_action(params, batch.state, batch.future_state), np.tanh(mean), atol=1e-6)
+
+
+# -------------------------------------------------------------------------------------------- losses
+
+
+def test_critic_loss_matches_an_explicit_numpy_formula():
+    config = small_config()
+    params = sm.init_critic(KEY, config, 2, 2)
+    batch = random_batch()
+    loss, metrics = sm.critic_loss(params, batch, config)
+    logits = np.asarray(sm.critic_logits(params, batch.state, batch.action, batch.future_state), np.float64)
+    lse = np.log(np.exp(logits).sum(axis=1))  # over goals, per row
+    expected = np.mean(-np.diag(logits) + lse + 0.01 * lse**2)
+    assert float(loss) == pytest.approx(expected, rel=1e-5)
+    assert float(metrics["categorical_accuracy"]) == np.mean(logits.argmax(1) == np.arange(16))
+
+
+def test_critic_loss_at_init_is_about_log_b_plus_the_regulariser():
+    config = sm.make_config("paper")  # paper-size networks, B = 256
+    params = sm.init_critic(KEY, config, 2, 2)
+    loss, _ = sm.critic_loss(params, random_batch(256, scale=1.0), config)  # logits ≈ 0 at init
+    log_b = math.log(256)
+    assert float(loss) == pytest.approx(log_b + 0.01 * log_b**2, rel=0.01)
+
+
+def test_actor_goals_are_future_states_then_goals_rolled_by_one_row():
+    batch = random_batch()
+    states, goals = sm.actor_goals(batch, small_config())
+    assert states.shape == goals.shape == (32, 2)
+    assert np.array_equal(states[:16], batch.state) and np.array_equal(states[16:], batch.state)
+    assert np.array_equal(goals[:16], batch.future_state)
+    for i in range(16):
+        assert np.array_equal(goals[16 + i], batch.future_state[i - 1])
+
+
+def test_single_goal_actor_ablation_uses_the_commanded_goal():
+    batch = random_batch()
+    states, goals = sm.actor_goals(batch, small_config(actor_goals="single"))
+    assert np.array_equal(states, batch.state) and np.array_equal(goals, batch.commanded_goal)
+
+
+def test_actor_gradient_reaches_only_the_policy_and_entropy_off_means_alpha_zero():
+    config = small_config()
+    state = sm.init_train_state(KEY, config, 2, 2)
+    batch = random_batch()
+    new_state, metrics = sm.update(state, batch, KEY, config)
+    assert float(metrics["alpha"]) == 0.0
+    assert float(new_state.log_alpha) == float(state.log_alpha)
+    # The actor was scored by the pre-update critic: recomputing its loss with the old critic agrees.
+    loss, _ = sm.actor_loss(state.policy_params, state.critic_params, state.log_alpha, batch, KEY, config)
+    assert float(metrics["actor_loss"]) == pytest.approx(float(loss), rel=1e-5)
+
+
+@pytest.mark.parametrize("std_bias,direction", [(0.5, -1), (-5.0, +1)])
+def test_adaptive_alpha_moves_the_entropy_toward_target_zero(std_bias, direction):
+    config = small_config(entropy="adaptive")
+    state = sm.init_train_state(KEY, config, 2, 2)
+    state.policy_params["std"][0]["b"] = jnp.full(2, std_bias)  # a wide (entropy > 0) or narrow (< 0) policy
+    new_state, metrics = sm.update(state, random_batch(scale=1.0), KEY, config)
+    assert np.sign(float(metrics["entropy"])) == -direction
+    assert np.sign(float(new_state.log_alpha) - float(state.log_alpha)) == direction
+
+
+def test_updates_on_one_batch_drive_the_critic_loss_down():
+    config = small_config()
+    state = sm.init_train_state(KEY, config, 2, 2)
+    batch = random_batch()
+    first = float(sm.critic_loss(state.critic_params, batch, config)[0])
+    step = jax.jit(sm.update, static_argnames="config")
+    for _ in range(300):
+        state, _ = step(state, batch, KEY, config)
+    assert float(sm.critic_loss(state.critic_params, batch, config)[0]) < first - 1.0
+
+
+def test_fused_train_steps_run_k_updates_on_sampled_batches():
+    config = small_config()
+    state = sm.init_train_state(KEY, config, 2, 2)
+    new_state, metrics = sm.train_steps(state, make_buffer(), KEY, config, 5)
+    assert int(new_state.critic_opt_state[0].count) == 5
+    assert set(metrics) >= {"critic_loss", "categorical_accuracy", "actor_loss", "entropy"}
+
+
+# -------------------------------------------------------------------------------------------- config, files
+
+
+def test_config_defaults_are_the_papers():
+    config = sm.make_config("paper")
+    assert (config.batch_size, config.learning_rate, config.adam_eps, config.gamma) == (256, 3e-4, 1e-7, 0.99)
+    assert (config.hidden, config.repr_dim, config.warmup_steps, config.buffer_steps) == ((256, 256), 64,
+                                                                                          10_000, 1_000_000)
+    assert config.updates_per_env_step == 1.0 and config.entropy == "off" and config.actor_goals == "mixed"
+
+
+@pytest.mark.parametrize("field,value,message", [
+    ("batch_size", 0, "batch_size must be a positive integer"),
+    ("explore", "both", "explore must be one of single, multi"),
+    ("critic", "mlp", "critic must be one of inner, monolithic"),
+    ("gamma", 1.0, "gamma must be in"),
+    ("task", "maze", "unknown task 'maze'"),
+])
+def test_config_validation_names_the_bad_field(field, value, message):
+    with pytest.raises(ValueError, match=message):
+        sm.make_config("paper", **{field: value})
+
+
+def test_config_round_trips_through_json():
+    config = small_config(explore="multi")
+    assert sm.Config.from_json(config.to_json()) == config
+    assert dataclasses.is_dataclass(config)
+
+
+def test_checkpoint_round_trips_and_is_not_a_pickle(tmp_path):
+    config = small_config()
+    state = sm.init_train_state(KEY, config, 2, 2)
+    sm.save_checkpoint(tmp_path, {"train_state": state}, {"env_steps": 7})
+    template = sm.init_train_state(jax.random.key(1), config, 2, 2)
+    restored, meta = sm.load_checkpoint(tmp_path, {"train_state": template})
+    assert meta == {"env_steps": 7}
+    for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(restored["train_state"])):
+        assert np.array_equal(a, b)
+    with np.load(tmp_path / "checkpoint.npz", allow_pickle=False) as data:
+        assert "['train_state'].critic_params['sa_encoder'][0]['w']" in data.files
+
+
+def test_checkpoint_of_another_network_size_is_refused(tmp_path):
+    state = sm.init_train_state(KEY, small_config(), 2, 2)
+    sm.save_checkpoint(tmp_path, {"train_state": state}, {})
+    template = sm.init_train_state(KEY, small_config(hidden=(64, 64)), 2, 2)
+    with pytest.raises(ValueError, match="has shape"):
+        sm.load_checkpoint(tmp_path, {"train_state": template})

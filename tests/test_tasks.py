@@ -1,0 +1,113 @@
+"""The point-maze facts of SPEC §1 and §9, one test each."""
+
+import numpy as np
+import pytest
+
+import tasks
+
+
+def spiral_envs(num_envs=1, seed=0):
+    return tasks.get_task("spiral").make_envs(num_envs, seed)
+
+
+def test_spiral_has_55_free_cells_and_a_54_cell_shortest_path():
+    task = tasks.get_task("spiral")
+    walls = task.walls
+    assert walls.shape == (11, 11)
+    assert (walls == 0).sum() == 55
+    dist = tasks.maze_distances(walls, (5, 5))
+    assert dist[10, 10] == 54
+
+
+def test_spiral_task_is_the_papers_start_goal_and_horizon():
+    task = tasks.get_task("spiral")
+    assert task.start == (5.0, 5.0) and task.goal == (10.0, 10.0)
+    assert task.episode_length == 100
+    assert task.obs_dim == task.goal_dim == task.action_dim == 2
+
+
+def test_impossible_goal_cell_is_isolated_and_never_within_reach():
+    task = tasks.get_task("impossible")
+    walls = task.walls
+    dist = tasks.maze_distances(walls, (0, 0))
+    reachable = np.argwhere(dist >= 0)
+    assert len(reachable) == 47 and (walls == 0).sum() == 48
+    assert dist[8, 8] == -1
+    # The closest point of each reachable cell (a unit square) to the goal.
+    goal = task.single_goal
+    closest = np.clip(goal, reachable, reachable + 1)
+    assert np.linalg.norm(closest - goal, axis=1).min() >= 1.5 - 1e-9
+
+
+def test_a_move_into_a_wall_leaves_that_coordinate_unchanged_and_the_other_slides():
+    envs = spiral_envs()
+    envs.states = np.array([[1.05, 1.5]])  # cell (1, 1); row 0 above it is all wall
+    states, _ = envs.step(np.array([[-1.0, 0.5]]))
+    assert states[0, 0] == 1.05
+    assert states[0, 1] == pytest.approx(2.0, abs=0.05)  # col slides along the wall by 0.5
+
+
+def test_action_noise_has_std_0_01():
+    envs = tasks.get_task("open").make_envs(20_000, seed=1)
+    envs.states = np.full((20_000, 2), 2.0)
+    states, _ = envs.step(np.zeros((20_000, 2)))
+    displacement = states - 2.0  # 10 substeps of 0.1 * action: the displacement is the noise itself
+    assert displacement.mean() == pytest.approx(0.0, abs=3e-4)
+    assert displacement.std() == pytest.approx(0.01, rel=0.03)
+
+
+def test_actions_are_clipped_to_one_cell_per_step():
+    envs = tasks.get_task("open").make_envs(100, seed=2)
+    envs.states = np.full((100, 2), 0.5)
+    states, _ = envs.step(np.tile([5.0, -0.3], (100, 1)))
+    assert np.all(states[:, 0] - 0.5 <= 1.0 + 1e-12)
+    assert np.all(states[:, 0] - 0.5 >= 0.97)
+    assert np.allclose(states[:, 1], 0.2, atol=0.04)
+
+
+def test_states_stay_inside_the_maze_bounds():
+    envs = spiral_envs()
+    envs.states = np.array([[1.5, 10.5]])  # the free right column
+    for _ in range(3):
+        states, _ = envs.step(np.array([[0.0, 1.0]]))
+    assert 10.9 <= states[0, 1] <= 11.0
+
+
+def test_success_is_within_radius_one_of_the_goal():
+    envs = spiral_envs(2)
+    envs.action_noise = 0.0
+    envs.states = np.array([[10.0, 9.05], [10.0, 8.95]])  # 0.95 and 1.05 from (10, 10)
+    _, reached = envs.step(np.zeros((2, 2)))
+    assert reached.tolist() == [True, False]
+
+
+def test_reset_returns_the_fixed_start_every_time():
+    envs = spiral_envs(3)
+    envs.reset()
+    envs.step(np.ones((3, 2)))
+    states, goals = envs.reset()
+    assert np.array_equal(states, np.tile([5.0, 5.0], (3, 1)))
+    assert np.array_equal(goals, np.tile([10.0, 10.0], (3, 1)))
+
+
+def test_multi_goal_reset_draws_random_free_starts_and_goals():
+    task = tasks.get_task("spiral")
+    envs = task.make_envs(500, seed=3)
+    states, goals = envs.reset(multi_goal=True)
+    walls = task.walls
+    for points in (states, goals):
+        cells = tasks.cell_of(points, walls.shape)
+        assert np.all(walls[cells[:, 0], cells[:, 1]] == 0)
+        assert len(np.unique(cells, axis=0)) > 40  # spread over the 55 free cells
+    assert not np.allclose(states, goals)
+
+
+def test_same_seed_gives_the_same_noise():
+    a, b = spiral_envs(4, seed=7), spiral_envs(4, seed=7)
+    actions = np.full((4, 2), 0.3)
+    assert np.array_equal(a.step(actions)[0], b.step(actions)[0])
+
+
+def test_unknown_task_names_the_allowed_values():
+    with pytest.raises(ValueError, match="allowed: spiral, impossible"):
+        tasks.get_task("spirall")
