@@ -6,6 +6,9 @@ the command line gets one line on stderr that names the problem and the allowed 
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import signal
 import sys
 from pathlib import Path
 from typing import Optional
@@ -85,48 +88,95 @@ def parse_hidden(text: Optional[str]) -> Optional[tuple[int, ...]]:
 @app.command()
 def train(
     task: str = typer.Argument(..., help=f"Task to train on: {', '.join(tasks.TASKS)}."),
-    preset: str = typer.Option("default", help="'paper' = the paper's settings exactly; 'default' = fast on a CPU."),
-    seed: int = typer.Option(0, min=0, help="Seed of everything."),
-    steps: Optional[int] = typer.Option(None, min=1, help="Environment steps to train for [preset's]."),
-    explore: str = typer.Option("single", help="'single' = command s* every episode (SGCRL); 'multi' = sampled."),
-    actor_goals: str = typer.Option("mixed", help="Actor-loss goals: 'mixed' = future + rolled; 'single' = s*."),
-    critic: str = typer.Option("inner", help="'inner' = φ(s,a)·ψ(g); 'monolithic' = the Q(s,a,g) ablation."),
-    entropy: str = typer.Option("off", help="'off' = α = 0 as released; 'adaptive' = target entropy 0."),
-    updates_per_env_step: Optional[float] = typer.Option(None,
-                                                         help="Gradient updates per env step [preset's]."),
-    batch_size: Optional[int] = typer.Option(None, min=2, help="Minibatch size B [preset's]."),
-    num_envs: Optional[int] = typer.Option(None, min=1, help="Parallel environments [preset's]."),
-    hidden: Optional[str] = typer.Option(None, help="Hidden sizes, e.g. 256,256 [preset's]."),
-    eval_every: Optional[int] = typer.Option(None, min=1, help="Evaluate every this many env steps."),
-    eval_episodes: Optional[int] = typer.Option(None, min=1, help="Episodes per evaluation."),
-    warmup_steps: Optional[int] = typer.Option(None, min=0, help="Uniform-random transitions before updates."),
-    out: Optional[Path] = typer.Option(None, help="Run directory [runs/TASK-PRESET-seedN]."),
+    preset: Optional[str] = typer.Option(None, help="'default' (fast on a CPU) or 'paper' (the paper's settings "
+                                                    "exactly). [default: default]"),
+    seed: Optional[int] = typer.Option(None, min=0, help="Seed of everything. [default: 0]"),
+    steps: Optional[int] = typer.Option(None, min=1, help="Environment steps to train for. [preset's]"),
+    explore: Optional[str] = typer.Option(None, help="'single' = command s* every episode (SGCRL); 'multi' = "
+                                                     "sampled goals. [default: single]"),
+    actor_goals: Optional[str] = typer.Option(None, help="Actor-loss goals: 'mixed' = future + rolled; "
+                                                         "'single' = s*. [default: mixed]"),
+    critic: Optional[str] = typer.Option(None, help="'inner' = φ(s,a)·ψ(g); 'monolithic' = the Q(s,a,g) "
+                                                    "ablation. [default: inner]"),
+    entropy: Optional[str] = typer.Option(None, help="'off' = α = 0 as released; 'adaptive' = target entropy 0. "
+                                                     "[preset's]"),
+    updates_per_env_step: Optional[float] = typer.Option(None, help="Gradient updates per env step. [preset's]"),
+    batch_size: Optional[int] = typer.Option(None, min=2, help="Minibatch size B. [preset's]"),
+    num_envs: Optional[int] = typer.Option(None, min=1, help="Parallel environments. [preset's]"),
+    hidden: Optional[str] = typer.Option(None, help="Hidden layer sizes, e.g. 256,256. [preset's]"),
+    eval_every: Optional[int] = typer.Option(None, min=1, help="Evaluate every this many env steps. [10000]"),
+    eval_episodes: Optional[int] = typer.Option(None, min=1, help="Episodes per evaluation. [10]"),
+    warmup_steps: Optional[int] = typer.Option(None, min=0, help="Uniform-random transitions before updates. "
+                                                                 "[10000]"),
+    checkpoint_every: Optional[int] = typer.Option(None, min=1, help="Checkpoint every this many env steps. "
+                                                                     "[100000]"),
+    out: Optional[Path] = typer.Option(None, help="Run directory. [runs/TASK-PRESET-seedN]"),
     force: bool = typer.Option(False, "--force", help="Overwrite the run directory if it exists."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint "
+                                                        "(--steps may raise its budget)."),
 ) -> None:
-    """Train SGCRL on TASK and write a run directory (config, metrics, episodes, checkpoint, summary)."""
+    """Train SGCRL on TASK and write a run directory (config, metrics, episodes, checkpoint, summary).
+
+    Ctrl-C stops at the end of the current round of episodes, writes a checkpoint and says how to resume."""
     import sgcrl_mini
 
+    options = dict(task=task, seed=seed, env_steps=steps, explore=explore, actor_goals=actor_goals,
+                   critic=critic, entropy=entropy, updates_per_env_step=updates_per_env_step,
+                   batch_size=batch_size, num_envs=num_envs, hidden=parse_hidden(hidden), eval_every=eval_every,
+                   eval_episodes=eval_episodes, warmup_steps=warmup_steps, checkpoint_every=checkpoint_every)
+    if resume and force:
+        fail("--resume and --force exclude each other: --resume continues a run, --force overwrites it")
     try:
-        config = sgcrl_mini.make_config(
-            preset, task=task, seed=seed, env_steps=steps, explore=explore, actor_goals=actor_goals,
-            critic=critic, entropy=entropy, updates_per_env_step=updates_per_env_step, batch_size=batch_size,
-            num_envs=num_envs, hidden=parse_hidden(hidden), eval_every=eval_every, eval_episodes=eval_episodes,
-            warmup_steps=warmup_steps)
-    except ValueError as error:
-        fail(str(error))
-    run_dir = out if out is not None else default_run_dir(task, preset, explore, seed)
-    try:
-        sgcrl_mini.prepare_run_dir(run_dir, force=force)
-    except FileExistsError as error:
+        if resume:
+            run_dir, config = resumed_config(sgcrl_mini, out, preset, options)
+        else:
+            config = sgcrl_mini.make_config(preset or "default", **options)
+            run_dir = out if out is not None else default_run_dir(task, preset or "default", config.explore,
+                                                                  config.seed)
+            sgcrl_mini.prepare_run_dir(run_dir, force=force)
+    except (ValueError, FileExistsError) as error:
         fail(str(error))
 
-    console.print(f"[bold]sgcrl-mini[/] training [cyan]{task}[/] ({preset} preset, seed {seed}) -> {run_dir}")
-    summary = run_with_progress(sgcrl_mini, config, run_dir)
+    verb = "resuming" if resume else "training"
+    console.print(f"[bold]sgcrl-mini[/] {verb} [cyan]{task}[/] (seed {config.seed}) -> {run_dir}")
+    try:
+        summary = run_with_progress(sgcrl_mini, config, run_dir, resume)
+    except ValueError as error:  # a damaged checkpoint or one from another config, found before any write
+        fail(str(error))
+    except sgcrl_mini.NonFiniteLoss as error:
+        print(f"error: {error}", file=sys.stderr)
+        raise typer.Exit(1)
     print_summary(summary, run_dir)
+    if not summary["finished"]:
+        console.print(f"stopped at {summary['env_steps']:,} env steps; a checkpoint is saved. Resume with:\n"
+                      f"  sgcrl-mini train {task} --out {run_dir} --resume")
+        raise typer.Exit(130)
 
 
-def run_with_progress(sgcrl_mini, config, run_dir: Path) -> dict:
-    """Train under a live display: a progress bar of env steps and a line of learning statistics."""
+def resumed_config(sgcrl_mini, out: Optional[Path], preset: Optional[str], options: dict):
+    """The saved config of the run in ``out``, with a new step budget if ``--steps`` was given. Any other
+    option given on the command line must agree with the saved one."""
+    if out is None:
+        raise ValueError("--resume needs --out DIR, the run directory to continue")
+    if preset is not None:
+        raise ValueError("--preset cannot be combined with --resume: the run keeps its saved config")
+    if not (out / "config.json").exists() or not (out / "checkpoint.npz").exists():
+        raise ValueError(f"no checkpoint to resume in {out} (expected config.json and checkpoint.npz)")
+    try:
+        saved = sgcrl_mini.Config.from_json(json.loads((out / "config.json").read_text()))
+    except (ValueError, TypeError) as error:
+        raise ValueError(f"{out / 'config.json'} is damaged ({error})") from None
+    given = {name: value for name, value in options.items() if value is not None and name != "env_steps"}
+    differ = [name for name, value in given.items() if getattr(saved, name) != value]
+    if differ:
+        raise ValueError(f"--resume keeps the run's config, but {', '.join(differ)} differ from it")
+    steps = options["env_steps"]
+    return out, dataclasses.replace(saved, env_steps=steps) if steps else saved
+
+
+def run_with_progress(sgcrl_mini, config, run_dir: Path, resume: bool) -> dict:
+    """Train under a live display: a progress bar of env steps and a line of learning statistics. The first
+    Ctrl-C asks the loop to stop at the end of the round; a second one interrupts at once."""
     from rich.console import Group
     from rich.live import Live
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -135,7 +185,7 @@ def run_with_progress(sgcrl_mini, config, run_dir: Path) -> dict:
     progress = Progress(TextColumn("env steps"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                         console=console)
     bar = progress.add_task("train", total=config.env_steps)
-    stats = Text("warm-up: uniform random actions")
+    stats = Text("warm-up: uniform random actions" if not resume else "loading the checkpoint")
 
     def show(p) -> None:
         m = p.metrics
@@ -146,8 +196,21 @@ def run_with_progress(sgcrl_mini, config, run_dir: Path) -> dict:
                        f"{p.updates_per_s:,.0f} updates/s")
         progress.update(bar, completed=p.env_steps)
 
-    with Live(Group(progress, stats), console=console, refresh_per_second=4):
-        return sgcrl_mini.train(config, run_dir, on_progress=show)
+    stop = {"requested": False}
+
+    def request_stop(signum, frame) -> None:
+        if stop["requested"]:
+            raise KeyboardInterrupt
+        stop["requested"] = True
+        stats.plain = "stopping at the end of this round of episodes (Ctrl-C again to abort at once)"
+
+    previous = signal.signal(signal.SIGINT, request_stop)
+    try:
+        with Live(Group(progress, stats), console=console, refresh_per_second=4):
+            return sgcrl_mini.train(config, run_dir, on_progress=show, resume=resume,
+                                    should_stop=lambda: stop["requested"])
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def fmt(value: Optional[float]) -> str:

@@ -23,6 +23,7 @@ import json
 import math
 import os
 import time
+import zipfile
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -81,7 +82,7 @@ class Config:
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}")
-        tasks.get_task(self.task)
+        task = tasks.get_task(self.task)
         positive = ["env_steps", "num_envs", "batch_size", "repr_dim", "updates_per_call", "eval_every",
                     "eval_episodes", "checkpoint_every", "buffer_steps"]
         for name in positive:
@@ -100,6 +101,11 @@ class Config:
             raise ValueError(f"updates_per_env_step must be > 0; got {self.updates_per_env_step!r}")
         if self.buffer_steps < self.warmup_steps:
             raise ValueError(f"buffer_steps ({self.buffer_steps}) must be >= warmup_steps ({self.warmup_steps})")
+        round_steps = self.num_envs * task.episode_length
+        first_update = max(math.ceil(self.warmup_steps / round_steps), 1) * round_steps
+        if self.batch_size > min(first_update, self.buffer_steps):
+            raise ValueError(f"batch_size ({self.batch_size}) is larger than the {first_update} transitions the "
+                             "buffer holds at the first update; lower batch_size or raise warmup_steps")
 
     @classmethod
     def help(cls, name: str) -> str:
@@ -125,7 +131,8 @@ class Config:
 # BENCHMARKS.md records the measurements behind it.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
-    "default": {"num_envs": 16, "updates_per_env_step": 0.25, "env_steps": 1_000_000},
+    "default": {"num_envs": 16, "updates_per_env_step": 0.25, "hidden": (64, 64), "entropy": "adaptive",
+                "env_steps": 1_000_000},
 }
 
 
@@ -481,7 +488,7 @@ def evaluate(policy_params: Params, task: tasks.MazeTask, envs: tasks.PointMaze)
     return {
         "eval/success": float(episodes.success.mean()),
         "eval/min_distance": float(episodes.min_distance.mean()),
-        "eval/final_goal_distance_cells": float(np.mean(goal_distance_cells(task)[final_cells])),
+        "eval/final_goal_distance_cells": finite_or_none(np.mean(goal_distance_cells(task)[final_cells])),
     }
 
 
@@ -495,10 +502,14 @@ def goal_distance_cells(task: tasks.MazeTask) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------------------------
-# Run directory: config.json, metrics.jsonl, episodes.csv, checkpoint.npz + checkpoint.json, summary.json.
+# The run directory: config.json, metrics.jsonl, episodes.csv, checkpoint.npz (+ checkpoint.json), summary.json.
+
+RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "checkpoint.npz", "checkpoint.json", "summary.json")
+EPISODE_COLUMNS = ("episode", "env_steps", "success", "min_distance", "closest_goal_distance_cells")
 
 
 def write_json_atomic(path: Path, data: dict) -> None:
+    """Write to a temporary name, fsync, then rename: the file is either the old one or the new one."""
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "w") as f:
         json.dump(data, f, indent=2)
@@ -516,25 +527,26 @@ def pytree_to_arrays(tree: Any) -> dict[str, np.ndarray]:
 def arrays_to_pytree(arrays: dict[str, np.ndarray], template: Any) -> Any:
     """Inverse of ``pytree_to_arrays`` against a template of the same structure; checks names and shapes."""
     leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
-    missing = [jax.tree_util.keystr(p) for p, _ in leaves if jax.tree_util.keystr(p) not in arrays]
-    if missing:
-        raise ValueError(f"checkpoint lacks {len(missing)} arrays, e.g. {missing[0]}")
     restored = []
     for path, leaf in leaves:
         name = jax.tree_util.keystr(path)
-        value = arrays[name]
-        if value.shape != np.shape(leaf):
-            raise ValueError(f"checkpoint array {name} has shape {value.shape}, expected {np.shape(leaf)}")
-        restored.append(jnp.asarray(value, dtype=jnp.asarray(leaf).dtype))
+        if name not in arrays:
+            raise ValueError(f"checkpoint lacks the array {name}: it was written by another configuration")
+        if arrays[name].shape != np.shape(leaf):
+            raise ValueError(f"checkpoint array {name} has shape {arrays[name].shape}, expected {np.shape(leaf)}: "
+                             "it was written by another configuration")
+        restored.append(jnp.asarray(arrays[name], dtype=jnp.asarray(leaf).dtype))
     return jax.tree_util.tree_unflatten(treedef, restored)
 
 
 def save_checkpoint(run_dir: Path, tree: Any, meta: dict) -> None:
-    """``checkpoint.npz`` (arrays keyed by pytree path; never pickle) and ``checkpoint.json`` (metadata),
-    each written to a temporary name, synced, then renamed."""
+    """One file, ``checkpoint.npz``: the arrays keyed by pytree path plus the metadata as a JSON string (no
+    pickle anywhere), written to a temporary name, synced and renamed, so the previous checkpoint stays until
+    the new one is complete. ``checkpoint.json`` is a readable copy of the metadata."""
+    run_dir = Path(run_dir)
     tmp = run_dir / "checkpoint.npz.tmp"
     with open(tmp, "wb") as f:
-        np.savez(f, **pytree_to_arrays(tree))
+        np.savez(f, __meta__=np.array(json.dumps(meta)), **pytree_to_arrays(tree))
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, run_dir / "checkpoint.npz")
@@ -542,10 +554,17 @@ def save_checkpoint(run_dir: Path, tree: Any, meta: dict) -> None:
 
 
 def load_checkpoint(run_dir: Path, template: Any) -> tuple[Any, dict]:
-    """The pytree saved by ``save_checkpoint`` (shaped like ``template``) and its metadata."""
-    with np.load(run_dir / "checkpoint.npz", allow_pickle=False) as data:
-        arrays = {name: data[name] for name in data.files}
-    meta = json.loads((run_dir / "checkpoint.json").read_text())
+    """The pytree saved by ``save_checkpoint`` (shaped like ``template``) and its metadata. A missing,
+    truncated or foreign file raises ValueError with a one-line reason."""
+    path = Path(run_dir) / "checkpoint.npz"
+    if not path.exists():
+        raise ValueError(f"no checkpoint in {run_dir} (expected {path})")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+        meta = json.loads(str(arrays.pop("__meta__")))
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
+        raise ValueError(f"checkpoint {path} is damaged or not a checkpoint ({type(error).__name__})") from None
     return arrays_to_pytree(arrays, template), meta
 
 
@@ -565,19 +584,49 @@ def prepare_run_dir(run_dir: Path, force: bool) -> None:
         raise FileExistsError(f"{run_dir} exists and is not a directory")
     if run_dir.exists() and any(run_dir.iterdir()):
         if not force:
-            raise FileExistsError(f"run directory {run_dir} already exists; pass --force to overwrite it "
-                                  "or --out to choose another")
+            raise FileExistsError(f"run directory {run_dir} already exists; pass --resume to continue it, "
+                                  "--force to overwrite it, or --out to choose another")
         for name in RUN_FILES:
             (run_dir / name).unlink(missing_ok=True)
     run_dir.mkdir(parents=True, exist_ok=True)
 
 
-RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "checkpoint.npz", "checkpoint.json", "summary.json")
-EPISODE_COLUMNS = ("episode", "env_steps", "success", "min_distance", "closest_goal_distance_cells")
+def keep_first_lines(path: Path, count: int) -> None:
+    """Cut a log back to its first ``count`` lines (after a crash it may hold rows past the checkpoint)."""
+    lines = path.read_text().splitlines(keepends=True)[:count] if path.exists() else []
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join(lines))
+    os.replace(tmp, path)
 
 
 # --------------------------------------------------------------------------------------------------------------
 # The loop
+
+
+class NonFiniteLoss(RuntimeError):
+    """A loss became NaN or infinite; the last good checkpoint is kept."""
+
+
+@dataclass
+class Counters:
+    """Where a run stands: everything besides arrays and RNG states that resuming needs (checkpointed as JSON)."""
+
+    env_steps: int = 0
+    episodes: int = 0
+    updates: int = 0
+    update_debt: float = 0.0
+    first_success_episode: int | None = None
+    best_eval_success: float = 0.0
+    last_eval: dict = field(default_factory=dict)
+    last_metrics: dict = field(default_factory=dict)
+    next_eval: int = 0
+    next_checkpoint: int = 0
+    window_episodes: int = 0  # training episodes since the last metrics row
+    window_successes: int = 0
+    metrics_rows: int = 0  # lines of metrics.jsonl
+    episode_rows: int = 0  # data lines of episodes.csv
+    wall_s: float = 0.0  # wall time of the run before the current process
+    timings: dict = field(default_factory=lambda: {"collect": 0.0, "update": 0.0, "evaluate": 0.0, "log": 0.0})
 
 
 class Progress(NamedTuple):
@@ -594,61 +643,85 @@ class Progress(NamedTuple):
     updates_per_s: float
 
 
-def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress], None] | None = None) -> dict:
+def same_run(config: Config, saved: Config) -> None:
+    """A run may be resumed with a larger step budget, but nothing else may differ."""
+    differ = [f.name for f in dataclasses.fields(Config)
+              if f.name != "env_steps" and getattr(config, f.name) != getattr(saved, f.name)]
+    if differ:
+        raise ValueError(f"the checkpoint was written with another config ({', '.join(differ)} differ)")
+
+
+def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress], None] | None = None,
+          resume: bool = False, should_stop: Callable[[], bool] = lambda: False) -> dict:
     """Alg. 1 (``alg:ours``). Writes the run directory and returns the summary dict.
 
     Each round: every one of the ``num_envs`` envs runs one episode, commanded with s* (uniform random actions
-    during warm-up), the episodes go into the buffer, and the learner catches up to ``updates_per_env_step``
-    updates per env step collected so far, in fused calls of ``updates_per_call``."""
+    during warm-up); the episodes go into the buffer; the learner catches up to ``updates_per_env_step``
+    updates per env step collected so far, in fused calls of ``updates_per_call``. With ``resume`` the run
+    continues from the checkpoint in ``run_dir`` exactly where it stood. When ``should_stop()`` turns true the
+    loop checkpoints at the end of the round and returns with ``summary["finished"] = False``."""
     run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
     task = tasks.get_task(config.task)
-    write_json_atomic(run_dir / "config.json", config.to_json())
-
     seeds = np.random.SeedSequence(config.seed).spawn(3)
     envs = task.make_envs(config.num_envs, seeds[0])
     eval_envs = task.make_envs(config.eval_episodes, seeds[1])
     action_rng = np.random.default_rng(seeds[2])
-    key = jax.random.key(config.seed)
-    key, key_init = jax.random.split(key)
-    state = init_train_state(key_init, config, task.obs_dim, task.action_dim)
+    rngs = {"envs": envs.rng, "eval_envs": eval_envs.rng, "actions": action_rng}
+    key, key_init = jax.random.split(jax.random.key(config.seed))
     episode_length = task.episode_length
     capacity = max(config.buffer_steps // (episode_length + 1), config.num_envs)
-    buffer = init_buffer(capacity, episode_length, task.obs_dim, task.action_dim)
-
+    arrays = {
+        "train_state": init_train_state(key_init, config, task.obs_dim, task.action_dim),
+        "buffer": init_buffer(capacity, episode_length, task.obs_dim, task.action_dim),
+        "key": jax.random.key_data(key),
+        "visited": jnp.zeros(task.walls.size, bool),
+    }
+    counters = Counters(next_eval=config.eval_every, next_checkpoint=config.checkpoint_every)
+    if resume:
+        arrays, meta = load_checkpoint(run_dir, arrays)
+        same_run(config, Config.from_json(meta["config"]))
+        counters = Counters(**meta["counters"])
+        for name, rng in rngs.items():
+            rng.bit_generator.state = meta["rng_states"][name]
+        keep_first_lines(run_dir / "metrics.jsonl", counters.metrics_rows)
+        keep_first_lines(run_dir / "episodes.csv", counters.episode_rows + 1)
+    else:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(run_dir / "config.json", config.to_json())
+        (run_dir / "metrics.jsonl").write_text("")
+        (run_dir / "episodes.csv").write_text(",".join(EPISODE_COLUMNS) + "\n")
+    state, buffer = arrays["train_state"], arrays["buffer"]
+    key = jax.random.wrap_key_data(arrays["key"])
+    visited = np.array(arrays["visited"])
     distance_to_goal = goal_distance_cells(task)
-    visited = np.zeros(task.walls.size, bool)
-    env_steps = episodes = updates = 0
-    update_debt = 0.0
-    first_success_episode = None
-    best_eval = 0.0
-    last_eval: dict = {}
-    metrics: dict = {}
-    next_eval = config.eval_every
-    next_checkpoint = config.checkpoint_every
-    train_successes: list[bool] = []
-    timings = {"collect": 0.0, "update": 0.0, "evaluate": 0.0, "log": 0.0}
     steps_per_round = config.num_envs * episode_length
-    start = time.perf_counter()
-
-    def policy_act(states, goals, t, keys):
-        return policy_sample(state.policy_params, states, goals, keys[t])
-
-    def random_act(states, goals, t):
-        return action_rng.uniform(-1.0, 1.0, size=(config.num_envs, task.action_dim))
+    timings = counters.timings
+    start = time.perf_counter() - counters.wall_s
 
     metrics_file = open(run_dir / "metrics.jsonl", "a")
     episodes_file = open(run_dir / "episodes.csv", "a", newline="")
     episode_writer = csv.writer(episodes_file)
-    episode_writer.writerow(EPISODE_COLUMNS)
+
+    def checkpoint() -> None:
+        for f in (metrics_file, episodes_file):  # the logs reach the disk before the checkpoint that counts them
+            f.flush()
+            os.fsync(f.fileno())
+        counters.wall_s = time.perf_counter() - start
+        tree = {"train_state": state, "buffer": buffer, "key": jax.random.key_data(key), "visited": visited}
+        meta = {"config": config.to_json(), "counters": dataclasses.asdict(counters),
+                "rng_states": {name: rng.bit_generator.state for name, rng in rngs.items()}}
+        save_checkpoint(run_dir, tree, meta)
+
     try:
-        while env_steps < config.env_steps:
+        while counters.env_steps < config.env_steps:
+            # Collect: one episode per env, commanded with s* (Alg. 1, line 3).
             tick = time.perf_counter()
-            if env_steps < config.warmup_steps:
-                act = random_act
+            if counters.env_steps < config.warmup_steps:
+                act = lambda s, g, t: action_rng.uniform(-1.0, 1.0, size=(config.num_envs, task.action_dim))
             else:
                 key, key_round = jax.random.split(key)
-                act = partial(policy_act, keys=jax.random.split(key_round, episode_length))
+                keys = jax.random.split(key_round, episode_length)
+                act = lambda s, g, t, p=state.policy_params, keys=keys: policy_sample(p, s, g, keys[t])
             batch = collect_episodes(envs, act, multi_goal=config.explore == "multi")
             buffer = add_episodes(buffer, batch.observations, batch.actions, batch.commanded_goals)
             cells = envs.cells(batch.observations)
@@ -658,84 +731,115 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
 
             tick = time.perf_counter()
             for i in range(config.num_envs):
-                episodes += 1
+                counters.episodes += 1
                 success = bool(batch.success[i])
-                if success and first_success_episode is None:
-                    first_success_episode = episodes
-                train_successes.append(success)
-                episode_writer.writerow([episodes, env_steps + (i + 1) * episode_length, int(success),
-                                         round(float(batch.min_distance[i]), 4), closest[i]])
-            env_steps += steps_per_round
+                if success and counters.first_success_episode is None:
+                    counters.first_success_episode = counters.episodes
+                counters.window_episodes += 1
+                counters.window_successes += success
+                episode_writer.writerow([counters.episodes, counters.env_steps + (i + 1) * episode_length,
+                                         int(success), round(float(batch.min_distance[i]), 4),
+                                         finite_or_none(closest[i])])
+            counters.episode_rows += config.num_envs
+            counters.env_steps += steps_per_round
             timings["log"] += time.perf_counter() - tick
 
+            # Update (Alg. 1, line 4).
             tick = time.perf_counter()
-            if env_steps >= config.warmup_steps:
-                update_debt += steps_per_round * config.updates_per_env_step
-                while update_debt >= config.updates_per_call:
+            if counters.env_steps >= config.warmup_steps:
+                counters.update_debt += steps_per_round * config.updates_per_env_step
+                while counters.update_debt >= config.updates_per_call:
                     key, key_update = jax.random.split(key)
                     state, metrics = train_steps(state, buffer, key_update, config, config.updates_per_call)
-                    updates += config.updates_per_call
-                    update_debt -= config.updates_per_call
-                jax.block_until_ready(state)
+                    counters.updates += config.updates_per_call
+                    counters.update_debt -= config.updates_per_call
+                    counters.last_metrics = {k: float(v) for k, v in metrics.items()}
+                    check_finite(counters, run_dir)
             timings["update"] += time.perf_counter() - tick
 
-            finished = env_steps >= config.env_steps
-            if env_steps >= next_eval or finished:
-                next_eval += config.eval_every
+            finished = counters.env_steps >= config.env_steps
+            if counters.env_steps >= counters.next_eval or finished:
+                counters.next_eval += config.eval_every
                 tick = time.perf_counter()
-                last_eval = evaluate(state.policy_params, task, eval_envs)
-                best_eval = max(best_eval, last_eval["eval/success"])
+                counters.last_eval = evaluate(state.policy_params, task, eval_envs)
+                counters.best_eval_success = max(counters.best_eval_success, counters.last_eval["eval/success"])
                 timings["evaluate"] += time.perf_counter() - tick
                 tick = time.perf_counter()
-                elapsed = time.perf_counter() - start
-                row = {
-                    "env_steps": env_steps, "episodes": episodes, "updates": updates, "wall_s": round(elapsed, 3),
-                    **last_eval,
-                    "train/success_rate": float(np.mean(train_successes)) if train_successes else 0.0,
-                    "train/cells_visited": int(visited.sum()),
-                    "train/closest_goal_distance_cells": float(distance_to_goal[visited].min()),
-                    "train/first_success_episode": first_success_episode,
-                    **{f"train/{k}": float(v) for k, v in metrics.items()},
-                }
-                train_successes = []
+                row = metrics_row(counters, visited, distance_to_goal, time.perf_counter() - start)
                 metrics_file.write(json.dumps(row) + "\n")
-                metrics_file.flush()
-                episodes_file.flush()
+                counters.metrics_rows += 1
+                counters.window_episodes = counters.window_successes = 0
                 timings["log"] += time.perf_counter() - tick
 
-            if env_steps >= next_checkpoint or finished:
-                next_checkpoint += config.checkpoint_every
+            stopping = should_stop()
+            due = counters.env_steps >= counters.next_checkpoint
+            if due:
+                counters.next_checkpoint += config.checkpoint_every
+            if due or finished or stopping:
                 tick = time.perf_counter()
-                save_checkpoint(run_dir, {"train_state": state},
-                                {"env_steps": env_steps, "episodes": episodes, "updates": updates})
+                checkpoint()
                 timings["log"] += time.perf_counter() - tick
 
             if on_progress is not None:
                 elapsed = time.perf_counter() - start
                 on_progress(Progress(
-                    env_steps=env_steps, total_env_steps=config.env_steps, episodes=episodes, updates=updates,
-                    first_success_episode=first_success_episode, eval_success=last_eval.get("eval/success"),
-                    metrics={k: float(v) for k, v in metrics.items()},
-                    env_steps_per_s=env_steps / elapsed, updates_per_s=updates / elapsed))
+                    env_steps=counters.env_steps, total_env_steps=config.env_steps, episodes=counters.episodes,
+                    updates=counters.updates, first_success_episode=counters.first_success_episode,
+                    eval_success=counters.last_eval.get("eval/success"), metrics=counters.last_metrics,
+                    env_steps_per_s=counters.env_steps / elapsed, updates_per_s=counters.updates / elapsed))
+            if stopping:
+                break
     finally:
         metrics_file.close()
         episodes_file.close()
 
-    wall_s = time.perf_counter() - start
-    summary = {
-        "task": config.task,
-        "seed": config.seed,
-        "env_steps": env_steps,
-        "episodes": episodes,
-        "updates": updates,
-        "wall_s": round(wall_s, 3),
-        "first_success_episode": first_success_episode,
-        "final_eval_success": last_eval.get("eval/success"),
-        "best_eval_success": best_eval,
-        "cells_visited": int(visited.sum()),
-        "closest_goal_distance_cells": float(distance_to_goal[visited].min()),
-        "final_metrics": {k: float(v) for k, v in metrics.items()},
-        "time_fractions": {k: round(v / wall_s, 4) for k, v in timings.items()},
-    }
+    summary = run_summary(config, counters, visited, distance_to_goal, time.perf_counter() - start)
     write_json_atomic(run_dir / "summary.json", summary)
     return summary
+
+
+def finite_or_none(value: float) -> float | None:
+    """JSON has no infinity: the distance to an unreachable goal is written as null."""
+    return float(value) if np.isfinite(value) else None
+
+
+def check_finite(counters: Counters, run_dir: Path) -> None:
+    for name in ("critic_loss", "actor_loss"):
+        value = counters.last_metrics[name]
+        if not math.isfinite(value):
+            raise NonFiniteLoss(f"{name} became {value} by update {counters.updates} (env step "
+                                f"{counters.env_steps}); the last good checkpoint is kept in {run_dir}")
+
+
+def metrics_row(counters: Counters, visited: np.ndarray, distance_to_goal: np.ndarray, wall_s: float) -> dict:
+    """One line of metrics.jsonl: the evaluation, exploration so far, and the learner's last metrics."""
+    return {
+        "env_steps": counters.env_steps, "episodes": counters.episodes, "updates": counters.updates,
+        "wall_s": round(wall_s, 3),
+        **counters.last_eval,
+        "train/success_rate": counters.window_successes / max(counters.window_episodes, 1),
+        "train/cells_visited": int(visited.sum()),
+        "train/closest_goal_distance_cells": finite_or_none(distance_to_goal[visited].min()),
+        "train/first_success_episode": counters.first_success_episode,
+        **{f"train/{k}": v for k, v in counters.last_metrics.items()},
+    }
+
+
+def run_summary(config: Config, counters: Counters, visited: np.ndarray, distance_to_goal: np.ndarray,
+                wall_s: float) -> dict:
+    return {
+        "task": config.task,
+        "seed": config.seed,
+        "finished": counters.env_steps >= config.env_steps,
+        "env_steps": counters.env_steps,
+        "episodes": counters.episodes,
+        "updates": counters.updates,
+        "wall_s": round(wall_s, 3),
+        "first_success_episode": counters.first_success_episode,
+        "final_eval_success": counters.last_eval.get("eval/success"),
+        "best_eval_success": counters.best_eval_success,
+        "cells_visited": int(visited.sum()),
+        "closest_goal_distance_cells": finite_or_none(distance_to_goal[visited].min()),
+        "final_metrics": counters.last_metrics,
+        "time_fractions": {k: round(v / max(wall_s, 1e-9), 4) for k, v in counters.timings.items()},
+    }

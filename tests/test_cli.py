@@ -1,0 +1,99 @@
+"""The command line: help, the task table, one-line errors with exit code 2, no clobbering, a real run."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+TINY = ["--steps", "1600", "--num-envs", "4", "--hidden", "16,16", "--batch-size", "8", "--warmup-steps", "400",
+        "--eval-every", "800", "--eval-episodes", "2"]
+
+
+def sgcrl_mini(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "cli", *args], capture_output=True, text=True, cwd=cwd,
+                          env={"COLUMNS": "200", "PATH": "", "PYTHONPATH": str(__import__("pathlib").Path(
+                              __file__).parents[1])})
+
+
+def test_help_lists_the_commands():
+    result = sgcrl_mini("--help")
+    assert result.returncode == 0
+    assert "train" in result.stdout and "tasks" in result.stdout
+
+
+def test_train_help_names_the_options():
+    result = sgcrl_mini("train", "--help")
+    assert result.returncode == 0
+    for option in ("--seed", "--steps", "--explore", "--updates-per-env-step", "--batch-size", "--num-envs",
+                   "--eval-every", "--out", "--preset", "--force"):
+        assert option in result.stdout
+
+
+def test_tasks_table_shows_the_spiral_and_its_single_goal():
+    result = sgcrl_mini("tasks")
+    assert result.returncode == 0
+    line = next(line for line in result.stdout.splitlines() if "spiral" in line and "(10.0, 10.0)" in line)
+    assert "100" in line and "(5.0, 5.0)" in line
+
+
+@pytest.mark.parametrize("args,message", [
+    (["train", "spiralx"], "unknown task 'spiralx'; allowed: spiral, impossible, u-maze, open"),
+    (["train", "spiral", "--explore", "both"], "explore must be one of single, multi; got 'both'"),
+    (["train", "spiral", "--preset", "fast"], "unknown preset 'fast'; allowed: paper, default"),
+    (["train", "spiral", "--critic", "mlp"], "critic must be one of inner, monolithic"),
+    (["train", "spiral", "--steps", "0"], "--steps"),
+    (["train", "spiral", "--steps", "ten"], "--steps"),
+    (["train", "spiral", "--batch-size", "1"], "--batch-size"),
+    (["train", "spiral", "--hidden", "256,x"], "--hidden must be comma-separated positive integers"),
+    (["train", "spiral", "--updates-per-env-step", "0"], "updates_per_env_step must be > 0"),
+    (["train", "spiral", "--no-such-flag"], "No such option"),
+])
+def test_bad_input_gets_one_line_and_exit_code_2(args, message, tmp_path):
+    result = sgcrl_mini(*args, cwd=tmp_path)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and message in lines[0]
+    assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_an_existing_run_directory_is_not_overwritten(tmp_path):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "summary.json").write_text("precious")
+    result = sgcrl_mini("train", "open", "--out", str(run_dir), *TINY)
+    assert result.returncode == 2
+    assert "already exists" in result.stderr and "--force" in result.stderr
+    assert [p.name for p in run_dir.iterdir()] == ["summary.json"]
+    assert (run_dir / "summary.json").read_text() == "precious"
+
+
+def test_train_writes_a_complete_run_directory_and_force_replaces_it(tmp_path):
+    run_dir = tmp_path / "run"
+    result = sgcrl_mini("train", "open", "--out", str(run_dir), *TINY)
+    assert result.returncode == 0, result.stderr
+    names = {p.name for p in run_dir.iterdir()}
+    assert names == {"config.json", "metrics.jsonl", "episodes.csv", "checkpoint.npz", "checkpoint.json",
+                     "summary.json"}
+    summary = json.loads((run_dir / "summary.json").read_text())
+    for key in ("task", "seed", "env_steps", "episodes", "updates", "wall_s", "first_success_episode",
+                "final_eval_success", "best_eval_success", "cells_visited"):
+        assert key in summary
+    assert summary["env_steps"] == 1600 and summary["episodes"] == 32 and summary["updates"] > 0
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [row["env_steps"] for row in rows] == [800, 1600]
+    episodes = (run_dir / "episodes.csv").read_text().splitlines()
+    assert episodes[0].startswith("episode,env_steps,success") and len(episodes) == 33
+    config = json.loads((run_dir / "config.json").read_text())
+    assert config["hidden"] == [16, 16] and config["task"] == "open"
+
+    again = sgcrl_mini("train", "open", "--out", str(run_dir), "--force", *TINY, "--seed", "3")
+    assert again.returncode == 0, again.stderr
+    assert json.loads((run_dir / "summary.json").read_text())["seed"] == 3
+    assert len((run_dir / "episodes.csv").read_text().splitlines()) == 33
+
+
+def test_default_run_directory_never_clobbers(tmp_path):
+    for _ in range(2):
+        assert sgcrl_mini("train", "open", *TINY, cwd=tmp_path).returncode == 0
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["open-default-seed0", "open-default-seed0-2"]
