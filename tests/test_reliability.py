@@ -1,0 +1,200 @@
+"""Runs that survive: determinism, resume, Ctrl-C, SIGKILL, damaged files and non-finite losses."""
+
+import hashlib
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import sgcrl_mini as sm
+
+ROOT = Path(__file__).parents[1]
+RUN = ["--steps", "8000", "--num-envs", "4", "--hidden", "16,16", "--batch-size", "8", "--warmup-steps", "400",
+       "--eval-every", "800", "--eval-episodes", "2", "--checkpoint-every", "800"]
+
+
+def cli(*args, wait=True):
+    command = [sys.executable, "-m", "cli", "train", "open", *args]
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "200"}
+    if wait:
+        return subprocess.run(command, capture_output=True, text=True, env=env, cwd=ROOT)
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
+
+
+def rows_without_time(run_dir):
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in row.items() if k != "wall_s"} for row in rows]
+
+
+def snapshot(run_dir):
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(run_dir.iterdir())}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """One uninterrupted run that every interrupted one must reproduce."""
+    run_dir = tmp_path_factory.mktemp("reference") / "run"
+    result = cli("--out", str(run_dir), *RUN)
+    assert result.returncode == 0, result.stderr
+    return run_dir
+
+
+def assert_same_run(run_dir, reference):
+    assert rows_without_time(run_dir) == rows_without_time(reference)
+    assert (run_dir / "episodes.csv").read_text() == (reference / "episodes.csv").read_text()
+    summary = json.loads((run_dir / "summary.json").read_text())
+    expected = json.loads((reference / "summary.json").read_text())
+    for key in ("env_steps", "episodes", "updates", "first_success_episode", "final_eval_success",
+                "cells_visited", "final_metrics"):
+        assert summary[key] == expected[key], key
+
+
+def test_the_same_seed_gives_identical_metrics(tmp_path, reference):
+    result = cli("--out", str(tmp_path / "again"), *RUN)
+    assert result.returncode == 0, result.stderr
+    assert_same_run(tmp_path / "again", reference)
+
+
+def test_another_seed_gives_other_metrics(tmp_path, reference):
+    result = cli("--out", str(tmp_path / "other"), *RUN, "--seed", "1")
+    assert result.returncode == 0, result.stderr
+    assert rows_without_time(tmp_path / "other") != rows_without_time(reference)
+
+
+def wait_for_checkpoint(process, run_dir, extra_seconds):
+    deadline = time.time() + 120
+    while not (run_dir / "checkpoint.npz").exists():
+        assert process.poll() is None, process.stderr.read()
+        assert time.time() < deadline
+        time.sleep(0.05)
+    time.sleep(extra_seconds)
+
+
+@pytest.mark.parametrize("delay", [0.0, random.Random(1).uniform(0.2, 1.5)])
+def test_ctrl_c_checkpoints_exits_130_and_resumes_to_the_same_run(tmp_path, reference, delay):
+    run_dir = tmp_path / "run"
+    process = cli("--out", str(run_dir), *RUN, wait=False)
+    wait_for_checkpoint(process, run_dir, delay)
+    process.send_signal(signal.SIGINT)
+    stdout, stderr = process.communicate(timeout=120)
+    if process.returncode == 0:
+        pytest.skip("the run finished before the signal arrived")
+    assert process.returncode == 130, stderr
+    assert "--resume" in stdout
+    assert not json.loads((run_dir / "summary.json").read_text())["finished"]
+    result = cli("--out", str(run_dir), "--resume")
+    assert result.returncode == 0, result.stderr
+    assert_same_run(run_dir, reference)
+
+
+@pytest.mark.parametrize("delay", [random.Random(2).uniform(0.0, 1.0), random.Random(3).uniform(0.5, 2.5)])
+def test_sigkill_leaves_a_loadable_checkpoint_and_resume_completes_the_same_run(tmp_path, reference, delay):
+    run_dir = tmp_path / "run"
+    process = cli("--out", str(run_dir), *RUN, wait=False)
+    wait_for_checkpoint(process, run_dir, delay)
+    process.kill()
+    process.communicate(timeout=60)
+    result = cli("--out", str(run_dir), "--resume")
+    assert result.returncode == 0, result.stderr
+    assert_same_run(run_dir, reference)
+
+
+def test_resume_in_process_matches_an_uninterrupted_run(tmp_path):
+    config = sm.make_config("default", task="open", env_steps=4000, num_envs=4, hidden=(16, 16), batch_size=8,
+                            warmup_steps=400, eval_every=400, eval_episodes=2, checkpoint_every=10_000)
+    whole = sm.train(config, tmp_path / "whole")
+    rounds = iter(range(10_000))
+    part = sm.train(config, tmp_path / "part", should_stop=lambda: next(rounds) == 7)
+    assert not part["finished"] and part["env_steps"] == 8 * 200
+    resumed = sm.train(config, tmp_path / "part", resume=True)
+    assert resumed["finished"] and resumed["final_metrics"] == whole["final_metrics"]
+    assert rows_without_time(tmp_path / "part") == rows_without_time(tmp_path / "whole")
+
+
+# ----------------------------------------------------------------------------------------- bad input, on disk
+
+
+@pytest.fixture()
+def finished_run(tmp_path, reference):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    for path in reference.iterdir():
+        (run_dir / path.name).write_bytes(path.read_bytes())
+    return run_dir
+
+
+def assert_refused(result, run_dir, before, message):
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], result.stderr
+    assert snapshot(run_dir) == before
+
+
+def test_resume_of_a_directory_without_checkpoint_is_refused(tmp_path):
+    run_dir = tmp_path / "empty"
+    run_dir.mkdir()
+    (run_dir / "notes.txt").write_text("mine")
+    before = snapshot(run_dir)
+    assert_refused(cli("--out", str(run_dir), "--resume"), run_dir, before, "no checkpoint to resume")
+
+
+def test_a_truncated_checkpoint_is_refused_and_nothing_changes(finished_run):
+    data = (finished_run / "checkpoint.npz").read_bytes()
+    (finished_run / "checkpoint.npz").write_bytes(data[: len(data) // 2])
+    before = snapshot(finished_run)
+    assert_refused(cli("--out", str(finished_run), "--resume", "--steps", "20000"), finished_run, before,
+                   "damaged or not a checkpoint")
+
+
+def test_a_checkpoint_from_another_network_size_is_refused(finished_run):
+    config = json.loads((finished_run / "config.json").read_text())
+    config["hidden"] = [32, 32]
+    (finished_run / "config.json").write_text(json.dumps(config))
+    before = snapshot(finished_run)
+    assert_refused(cli("--out", str(finished_run), "--resume", "--steps", "20000"), finished_run, before,
+                   "another config")
+
+
+def test_resume_with_a_different_option_is_refused(finished_run):
+    before = snapshot(finished_run)
+    assert_refused(cli("--out", str(finished_run), "--resume", "--batch-size", "16"), finished_run, before,
+                   "batch_size differ")
+
+
+def test_an_existing_run_is_refused_without_resume_or_force(finished_run):
+    before = snapshot(finished_run)
+    assert_refused(cli("--out", str(finished_run), *RUN), finished_run, before, "already exists")
+
+
+def test_a_batch_larger_than_the_first_buffer_is_refused(tmp_path):
+    result = cli("--out", str(tmp_path / "run"), "--batch-size", "4096", "--warmup-steps", "400",
+                 "--num-envs", "4")
+    assert result.returncode == 2 and "batch_size (4096) is larger than the 400 transitions" in result.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_non_finite_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
+    real = sm.train_steps
+    calls = {"n": 0}
+
+    def poisoned(state, buffer, key, config, num_updates):
+        calls["n"] += 1
+        state, metrics = real(state, buffer, key, config, num_updates)
+        return state, {**metrics, "critic_loss": np.float32("nan")} if calls["n"] == 6 else metrics
+
+    monkeypatch.setattr(sm, "train_steps", poisoned)
+    config = sm.make_config("default", task="open", env_steps=4000, num_envs=4, hidden=(16, 16), batch_size=8,
+                            warmup_steps=400, eval_every=400, eval_episodes=2, checkpoint_every=200)
+    with pytest.raises(sm.NonFiniteLoss, match=r"critic_loss became nan by update 300 \(env step 1400\)"):
+        sm.train(config, tmp_path)
+    meta = json.loads((tmp_path / "checkpoint.json").read_text())
+    assert meta["counters"]["env_steps"] == 1200  # the last round before the bad one
+    monkeypatch.setattr(sm, "train_steps", real)
+    assert sm.train(config, tmp_path, resume=True)["finished"]
