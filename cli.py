@@ -137,8 +137,17 @@ def train(
     except (ValueError, FileExistsError) as error:
         fail(str(error))
 
+    summary = execute(sgcrl_mini, config, run_dir, resume)
+    if not summary["finished"]:
+        console.print(f"stopped at {summary['env_steps']:,} env steps; a checkpoint is saved. Resume with:\n"
+                      f"  sgcrl-mini train {task} --out {run_dir} --resume")
+        raise typer.Exit(130)
+
+
+def execute(sgcrl_mini, config, run_dir: Path, resume: bool) -> dict:
+    """Run one training under the live display, print its summary, and turn its failures into exit codes."""
     verb = "resuming" if resume else "training"
-    console.print(f"[bold]sgcrl-mini[/] {verb} [cyan]{task}[/] (seed {config.seed}) -> {run_dir}")
+    console.print(f"[bold]sgcrl-mini[/] {verb} [cyan]{config.task}[/] (seed {config.seed}) -> {run_dir}")
     try:
         summary = run_with_progress(sgcrl_mini, config, run_dir, resume)
     except ValueError as error:  # a damaged checkpoint or one from another config, found before any write
@@ -147,10 +156,7 @@ def train(
         print(f"error: {error}", file=sys.stderr)
         raise typer.Exit(1)
     print_summary(summary, run_dir)
-    if not summary["finished"]:
-        console.print(f"stopped at {summary['env_steps']:,} env steps; a checkpoint is saved. Resume with:\n"
-                      f"  sgcrl-mini train {task} --out {run_dir} --resume")
-        raise typer.Exit(130)
+    return summary
 
 
 def resumed_config(sgcrl_mini, out: Optional[Path], preset: Optional[str], options: dict):
@@ -223,6 +229,137 @@ def print_summary(summary: dict, run_dir: Path) -> None:
                 "final_eval_success", "best_eval_success", "cells_visited", "closest_goal_distance_cells"):
         table.add_row(key, str(summary.get(key)))
     console.print(table)
+
+
+@app.command()
+def ablate(
+    critic: Optional[str] = typer.Option(None, help="Compare the inner-product critic with this one "
+                                                    "(monolithic); both run at batch 32, as in the paper."),
+    explore: Optional[str] = typer.Option(None, help="Compare single-goal exploration with this one (multi)."),
+    actor_goals: Optional[str] = typer.Option(None, help="Compare mixed actor goals with these (single)."),
+    entropy: Optional[str] = typer.Option(None, help="Compare the preset's entropy setting with this one."),
+    grid: Optional[str] = typer.Option(None, help="Comma-separated axes to cross with both their values, e.g. "
+                                                  "explore,actor-goals (the paper's 2x2 grid)."),
+    task: str = typer.Option("spiral", help=f"Task: {', '.join(tasks.TASKS)}."),
+    seeds: int = typer.Option(5, min=1, help="Seeds per variant: 0, 1, ..., N-1."),
+    steps: Optional[int] = typer.Option(None, min=1, help="Environment steps per run. [preset's]"),
+    preset: str = typer.Option("default", help="Preset of every run: default or paper."),
+    out: Optional[Path] = typer.Option(None, help="Ablation directory. [ablations/NAME]"),
+    force: bool = typer.Option(False, "--force", help="Overwrite the ablation directory if it exists."),
+    resume: bool = typer.Option(False, "--resume", help="Continue an ablation: finished runs are kept, "
+                                                        "interrupted ones resumed, missing ones started."),
+) -> None:
+    """Train the SGCRL default and the named variant(s) on the same task, seeds and budget, then print a table
+    (mean ± standard error over seeds) and write results.json and comparison.png."""
+    import analysis
+    import sgcrl_mini
+
+    varied = {axis: [value] for axis, value in (("critic", critic), ("explore", explore),
+                                                 ("actor_goals", actor_goals), ("entropy", entropy)) if value}
+    for axis in (grid.split(",") if grid else []):
+        axis = axis.strip().replace("-", "_")
+        if axis not in analysis.AXES:
+            fail(f"unknown --grid axis {axis!r}; allowed: {', '.join(a.replace('_', '-') for a in analysis.AXES)}")
+        varied[axis] = list(analysis.AXES[axis])
+    if not varied:
+        fail("name at least one variant: --critic, --explore, --actor-goals, --entropy or --grid")
+    if resume and force:
+        fail("--resume and --force exclude each other")
+    try:
+        base = sgcrl_mini.make_config(preset, task=task, env_steps=steps)
+        variants = analysis.ablation_variants(base, varied)
+    except ValueError as error:
+        fail(str(error))
+    name = "-".join(f"{axis}" for axis in varied) + f"-{task}"
+    out = out if out is not None else Path("ablations") / name
+    plan = json.loads(json.dumps({"task": task, "preset": preset, "seeds": list(range(seeds)), "varied": varied,
+                                  "variants": {v: c.to_json() for v, c in variants.items()}}))
+    if out.exists() and any(out.iterdir()):
+        if not (force or resume):
+            fail(f"ablation directory {out} already exists; pass --resume to continue it, --force to overwrite "
+                 "it, or --out to choose another")
+        if resume and json.loads((out / "ablation.json").read_text()) != plan:
+            fail(f"--resume: the ablation in {out} compared other variants, seeds or budgets")
+        if force:
+            import shutil
+
+            shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    sgcrl_mini.write_json_atomic(out / "ablation.json", plan)
+
+    runs: dict[str, list[dict]] = {}
+    jobs = [(variant, dataclasses.replace(config, seed=seed)) for variant, config in variants.items()
+            for seed in range(seeds)]
+    for index, (variant, config) in enumerate(jobs, 1):
+        run_dir = out / variant / f"seed{config.seed}"
+        console.rule(f"run {index}/{len(jobs)}: {variant}, seed {config.seed}")
+        summary_path = run_dir / "summary.json"
+        if summary_path.exists() and json.loads(summary_path.read_text())["finished"]:
+            console.print(f"finished already: {run_dir}")
+        else:
+            was_started = (run_dir / "checkpoint.npz").exists()
+            if not was_started:
+                sgcrl_mini.prepare_run_dir(run_dir, force=True)
+            summary = execute(sgcrl_mini, config, run_dir, resume=was_started)
+            if not summary["finished"]:
+                console.print(f"stopped; continue with: sgcrl-mini ablate ... --out {out} --resume")
+                raise typer.Exit(130)
+        runs.setdefault(variant, []).append(analysis.read_run(run_dir))
+
+    results = analysis.summarize(runs)
+    sgcrl_mini.write_json_atomic(out / "results.json", {"plan": plan, "results": results})
+    analysis.plot_comparison(runs, out / "comparison.png", title=f"{task}: {name}")
+    print_results(results, title=f"{task}, {seeds} seeds, {base.env_steps:,} env steps per run")
+    console.print(f"wrote {out / 'results.json'} and {out / 'comparison.png'}")
+
+
+def print_results(results: dict, title: str) -> None:
+    table = Table(title=title)
+    for column in ("variant", "final eval success", "first success episode", "never succeeded",
+                   "cells visited", "closest to s* (cells)"):
+        table.add_column(column)
+    for variant, r in results.items():
+        table.add_row(variant, pm(r["final_eval_success"], r["final_eval_success_se"]),
+                      pm(r["first_success_episode"], r["first_success_episode_se"], 0),
+                      f"{r['never_succeeded']}/{len(r['seeds'])}", pm(r["cells_visited"], r["cells_visited_se"], 1),
+                      pm(r["closest_goal_distance_cells"], r["closest_goal_distance_cells_se"], 1))
+    console.print(table)
+
+
+def pm(mean: Optional[float], se: Optional[float], digits: int = 2) -> str:
+    return "-" if mean is None else f"{mean:.{digits}f} ± {se:.{digits}f}"
+
+
+@app.command()
+def plot(
+    dirs: list[Path] = typer.Argument(..., help="Run directories or ablation directories."),
+    out: Optional[Path] = typer.Option(None, help="PNG to write (one directory only). [DIR/plot.png]"),
+) -> None:
+    """Plot runs (learning curve, cells visited, trajectories on the maze over training) or ablations
+    (mean ± standard error per variant)."""
+    import analysis
+
+    if out is not None and len(dirs) > 1:
+        fail("--out takes one directory; without it each plot goes to DIR/plot.png")
+    for directory in dirs:
+        target = out if out is not None else directory / "plot.png"
+        if (directory / "ablation.json").exists():
+            plan = json.loads((directory / "ablation.json").read_text())
+            runs = {variant: [analysis.read_run(directory / variant / f"seed{seed}") for seed in plan["seeds"]
+                              if (directory / variant / f"seed{seed}" / "summary.json").exists()]
+                    for variant in plan["variants"]}
+            runs = {variant: found for variant, found in runs.items() if found}
+            if not runs:
+                fail(f"{directory} holds no finished run yet")
+            analysis.plot_comparison(runs, target, title=str(directory))
+        elif (directory / "metrics.jsonl").exists() and (directory / "config.json").exists():
+            if not (directory / "metrics.jsonl").read_text().strip():
+                fail(f"{directory} has no evaluation yet to plot")
+            analysis.plot_run(directory, target)
+        else:
+            fail(f"{directory} is neither a run directory (config.json, metrics.jsonl) nor an ablation directory "
+                 "(ablation.json)")
+        console.print(f"wrote {target}")
 
 
 if __name__ == "__main__":

@@ -481,15 +481,17 @@ def collect_episodes(envs: tasks.PointMaze, act: Callable[[np.ndarray, np.ndarra
     return Episodes(np.stack(observations, 1), np.stack(actions, 1), goals, success, min_distance)
 
 
-def evaluate(policy_params: Params, task: tasks.MazeTask, envs: tasks.PointMaze) -> dict:
-    """Success of the deterministic policy, commanded with s* from the fixed start (SPEC §6.1, §8 item 11)."""
+def evaluate(policy_params: Params, task: tasks.MazeTask, envs: tasks.PointMaze) -> tuple[dict, np.ndarray]:
+    """Success of the deterministic policy, commanded with s* from the fixed start (SPEC §6.1, §8 item 11).
+    Returns the metrics and the states of the first evaluation episode, (T + 1, obs_dim)."""
     episodes = collect_episodes(envs, lambda s, g, t: policy_greedy(policy_params, s, g), multi_goal=False)
     final_cells = envs.cells(episodes.observations[:, -1])
-    return {
+    metrics = {
         "eval/success": float(episodes.success.mean()),
         "eval/min_distance": float(episodes.min_distance.mean()),
         "eval/final_goal_distance_cells": finite_or_none(np.mean(goal_distance_cells(task)[final_cells])),
     }
+    return metrics, episodes.observations[0]
 
 
 def goal_distance_cells(task: tasks.MazeTask) -> np.ndarray:
@@ -504,7 +506,8 @@ def goal_distance_cells(task: tasks.MazeTask) -> np.ndarray:
 # --------------------------------------------------------------------------------------------------------------
 # The run directory: config.json, metrics.jsonl, episodes.csv, checkpoint.npz (+ checkpoint.json), summary.json.
 
-RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "checkpoint.npz", "checkpoint.json", "summary.json")
+RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "trajectories.jsonl", "checkpoint.npz",
+             "checkpoint.json", "summary.json")
 EPISODE_COLUMNS = ("episode", "env_steps", "success", "min_distance", "closest_goal_distance_cells")
 
 
@@ -623,7 +626,7 @@ class Counters:
     next_checkpoint: int = 0
     window_episodes: int = 0  # training episodes since the last metrics row
     window_successes: int = 0
-    metrics_rows: int = 0  # lines of metrics.jsonl
+    metrics_rows: int = 0  # lines of metrics.jsonl and of trajectories.jsonl
     episode_rows: int = 0  # data lines of episodes.csv
     wall_s: float = 0.0  # wall time of the run before the current process
     timings: dict = field(default_factory=lambda: {"collect": 0.0, "update": 0.0, "evaluate": 0.0, "log": 0.0})
@@ -684,11 +687,13 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
         for name, rng in rngs.items():
             rng.bit_generator.state = meta["rng_states"][name]
         keep_first_lines(run_dir / "metrics.jsonl", counters.metrics_rows)
+        keep_first_lines(run_dir / "trajectories.jsonl", counters.metrics_rows)
         keep_first_lines(run_dir / "episodes.csv", counters.episode_rows + 1)
     else:
         run_dir.mkdir(parents=True, exist_ok=True)
         write_json_atomic(run_dir / "config.json", config.to_json())
         (run_dir / "metrics.jsonl").write_text("")
+        (run_dir / "trajectories.jsonl").write_text("")
         (run_dir / "episodes.csv").write_text(",".join(EPISODE_COLUMNS) + "\n")
     state, buffer = arrays["train_state"], arrays["buffer"]
     key = jax.random.wrap_key_data(arrays["key"])
@@ -699,11 +704,13 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
     start = time.perf_counter() - counters.wall_s
 
     metrics_file = open(run_dir / "metrics.jsonl", "a")
+    trajectories_file = open(run_dir / "trajectories.jsonl", "a")
     episodes_file = open(run_dir / "episodes.csv", "a", newline="")
     episode_writer = csv.writer(episodes_file)
+    logs = (metrics_file, trajectories_file, episodes_file)
 
     def checkpoint() -> None:
-        for f in (metrics_file, episodes_file):  # the logs reach the disk before the checkpoint that counts them
+        for f in logs:  # the logs reach the disk before the checkpoint that counts them
             f.flush()
             os.fsync(f.fileno())
         counters.wall_s = time.perf_counter() - start
@@ -761,12 +768,14 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
             if counters.env_steps >= counters.next_eval or finished:
                 counters.next_eval += config.eval_every
                 tick = time.perf_counter()
-                counters.last_eval = evaluate(state.policy_params, task, eval_envs)
+                counters.last_eval, trajectory = evaluate(state.policy_params, task, eval_envs)
                 counters.best_eval_success = max(counters.best_eval_success, counters.last_eval["eval/success"])
                 timings["evaluate"] += time.perf_counter() - tick
                 tick = time.perf_counter()
                 row = metrics_row(counters, visited, distance_to_goal, time.perf_counter() - start)
                 metrics_file.write(json.dumps(row) + "\n")
+                trajectories_file.write(json.dumps({"env_steps": counters.env_steps,
+                                                    "states": np.round(trajectory, 3).tolist()}) + "\n")
                 counters.metrics_rows += 1
                 counters.window_episodes = counters.window_successes = 0
                 timings["log"] += time.perf_counter() - tick
@@ -790,8 +799,8 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
             if stopping:
                 break
     finally:
-        metrics_file.close()
-        episodes_file.close()
+        for f in logs:
+            f.close()
 
     summary = run_summary(config, counters, visited, distance_to_goal, time.perf_counter() - start)
     write_json_atomic(run_dir / "summary.json", summary)

@@ -73,8 +73,8 @@ def test_train_writes_a_complete_run_directory_and_force_replaces_it(tmp_path):
     result = sgcrl_mini("train", "open", "--out", str(run_dir), *TINY)
     assert result.returncode == 0, result.stderr
     names = {p.name for p in run_dir.iterdir()}
-    assert names == {"config.json", "metrics.jsonl", "episodes.csv", "checkpoint.npz", "checkpoint.json",
-                     "summary.json"}
+    assert names == {"config.json", "metrics.jsonl", "episodes.csv", "trajectories.jsonl", "checkpoint.npz",
+                     "checkpoint.json", "summary.json"}
     summary = json.loads((run_dir / "summary.json").read_text())
     for key in ("task", "seed", "env_steps", "episodes", "updates", "wall_s", "first_success_episode",
                 "final_eval_success", "best_eval_success", "cells_visited"):
@@ -82,6 +82,9 @@ def test_train_writes_a_complete_run_directory_and_force_replaces_it(tmp_path):
     assert summary["env_steps"] == 1600 and summary["episodes"] == 32 and summary["updates"] > 0
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     assert [row["env_steps"] for row in rows] == [800, 1600]
+    trajectories = [json.loads(line) for line in (run_dir / "trajectories.jsonl").read_text().splitlines()]
+    assert [t["env_steps"] for t in trajectories] == [800, 1600] and len(trajectories[0]["states"]) == 51
+    assert trajectories[0]["states"][0] == [0.5, 0.5]  # evaluation starts at the fixed start
     episodes = (run_dir / "episodes.csv").read_text().splitlines()
     assert episodes[0].startswith("episode,env_steps,success") and len(episodes) == 33
     config = json.loads((run_dir / "config.json").read_text())

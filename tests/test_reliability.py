@@ -48,7 +48,8 @@ def reference(tmp_path_factory):
 
 def assert_same_run(run_dir, reference):
     assert rows_without_time(run_dir) == rows_without_time(reference)
-    assert (run_dir / "episodes.csv").read_text() == (reference / "episodes.csv").read_text()
+    for log in ("episodes.csv", "trajectories.jsonl"):
+        assert (run_dir / log).read_text() == (reference / log).read_text()
     summary = json.loads((run_dir / "summary.json").read_text())
     expected = json.loads((reference / "summary.json").read_text())
     for key in ("env_steps", "episodes", "updates", "first_success_episode", "final_eval_success",

@@ -1,0 +1,139 @@
+"""Speed benchmarks (not tests): python benchmarks/bench.py update|env [--repeats N].
+
+update: updates/s of one jitted update per call (batch sampled by the host, the straightforward way) and of K
+        updates fused with lax.scan (batch sampled inside the jit, as train() does), at the paper's size and
+        the default preset's; compile time; FLOPs of one update from XLA's cost analysis; and the rate of a
+        large float32 matmul measured in the same process, as this CPU's practical peak.
+env:    env steps/s of the vectorised maze with random actions at 1, 16, 64, 256 envs, and of collection with the
+        policy in the loop (one jitted policy call per step).
+Each figure is the median over --repeats timed repetitions.
+"""
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parents[1]))
+import sgcrl_mini as sm  # noqa: E402
+import tasks  # noqa: E402
+
+
+def timed(fn, repeats):
+    times = []
+    for _ in range(repeats):
+        tick = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - tick)
+    return statistics.median(times)
+
+
+def filled_buffer(task, config, episodes=200, seed=0):
+    rng = np.random.default_rng(seed)
+    buffer = sm.init_buffer(episodes, task.episode_length, task.obs_dim, task.action_dim)
+    observations = rng.uniform(0, 11, (episodes, task.episode_length + 1, task.obs_dim)).astype(np.float32)
+    actions = rng.uniform(-1, 1, (episodes, task.episode_length, task.action_dim)).astype(np.float32)
+    return sm.add_episodes(buffer, observations, actions, observations[:, 0])
+
+
+def matmul_gflops(repeats, n=2048):
+    a = jnp.ones((n, n), jnp.float32)
+    f = jax.jit(lambda x: x @ x)
+    f(a).block_until_ready()
+    return 2 * n**3 / timed(lambda: f(a).block_until_ready(), repeats) / 1e9
+
+
+def bench_update(config, repeats, fused=50, calls=20):
+    task = tasks.get_task(config.task)
+    buffer = filled_buffer(task, config)
+    state = sm.init_train_state(jax.random.key(0), config, task.obs_dim, task.action_dim)
+    key = jax.random.key(1)
+
+    # One update per call; the batch is sampled by a separate jitted call, as a straightforward loop would.
+    single = jax.jit(sm.update, static_argnames="config")
+    sample = jax.jit(sm.sample_batch, static_argnames=("batch_size", "gamma"))
+    batch = sample(buffer, key, config.batch_size, config.gamma)
+    tick = time.perf_counter()
+    compiled = single.lower(state, batch, key, config).compile()
+    compile_single = time.perf_counter() - tick
+    flops = compiled.cost_analysis()
+    flops = (flops[0] if isinstance(flops, list) else flops).get("flops", float("nan"))
+
+    def run_single():
+        s = state
+        for i in range(calls * 5):
+            b = sample(buffer, jax.random.fold_in(key, i), config.batch_size, config.gamma)
+            s, _ = single(s, b, key, config)
+        jax.block_until_ready(s)
+
+    run_single()
+    single_rate = calls * 5 / timed(run_single, repeats)
+
+    tick = time.perf_counter()
+    jax.block_until_ready(sm.train_steps(state, buffer, key, config, fused))
+    compile_fused = time.perf_counter() - tick
+
+    def run_fused():
+        s = state
+        for i in range(calls):
+            s, _ = sm.train_steps(s, buffer, jax.random.fold_in(key, i), config, fused)
+        jax.block_until_ready(s)
+
+    fused_rate = calls * fused / timed(run_fused, repeats)
+    return {"batch_size": config.batch_size, "hidden": list(config.hidden), "repr_dim": config.repr_dim,
+            "critic": config.critic, "mflop_per_update": round(flops / 1e6, 1),
+            "compile_s_single": round(compile_single, 2), "compile_s_fused": round(compile_fused, 2),
+            "updates_per_s_single": round(single_rate, 1), f"updates_per_s_fused_{fused}": round(fused_rate, 1),
+            "fused_over_single": round(fused_rate / single_rate, 2),
+            "gflops_fused": round(fused_rate * flops / 1e9, 1)}
+
+
+def bench_env(repeats, steps=200):
+    task = tasks.get_task("spiral")
+    results = {}
+    for n in (1, 16, 64, 256):
+        envs = task.make_envs(n, 0)
+        actions = np.random.default_rng(0).uniform(-1, 1, (steps, n, 2))
+
+        def run():
+            envs.reset()
+            for a in actions:
+                envs.step(a)
+
+        results[f"random_actions_{n}_envs"] = round(n * steps / timed(run, repeats))
+    config = sm.make_config("default")
+    params = sm.init_train_state(jax.random.key(0), config, 2, 2).policy_params
+    for n in (16, 64):
+        envs = task.make_envs(n, 0)
+        keys = jax.random.split(jax.random.key(0), task.episode_length)
+        act = lambda s, g, t: sm.policy_sample(params, s, g, keys[t])  # noqa: E731
+        sm.collect_episodes(envs, act, multi_goal=False)
+        seconds = timed(lambda: sm.collect_episodes(envs, act, multi_goal=False), repeats)
+        results[f"policy_collection_{n}_envs"] = round(n * task.episode_length / seconds)
+    return results
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("what", choices=["update", "env"])
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    if args.what == "update":
+        peak = matmul_gflops(args.repeats)
+        rows = [bench_update(sm.make_config("paper"), args.repeats),
+                bench_update(sm.make_config("default"), args.repeats)]
+        for row in rows:
+            row["fraction_of_matmul_rate"] = round(row["gflops_fused"] / peak, 3)
+        print(json.dumps({"matmul_2048_gflops": round(peak, 1), "updates": rows}, indent=1))
+    else:
+        print(json.dumps(bench_env(args.repeats), indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,100 @@
+"""Ablations and plots: variants, the results table, `sgcrl-mini ablate` and `sgcrl-mini plot` end to end."""
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import analysis
+import sgcrl_mini as sm
+
+ROOT = Path(__file__).parents[1]
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def cli(*args, cwd=ROOT):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "200"}
+    return subprocess.run([sys.executable, "-m", "cli", *args], capture_output=True, text=True, env=env, cwd=cwd)
+
+
+def test_grid_of_two_axes_gives_the_four_runs_of_the_papers_ablation():
+    base = sm.make_config("default")
+    variants = analysis.ablation_variants(base, {"explore": ["single", "multi"], "actor_goals": ["mixed", "single"]})
+    assert list(variants) == ["explore=single,actor_goals=mixed", "explore=single,actor_goals=single",
+                              "explore=multi,actor_goals=mixed", "explore=multi,actor_goals=single"]
+    assert variants["explore=multi,actor_goals=single"].explore == "multi"
+    assert variants["explore=multi,actor_goals=single"].actor_goals == "single"
+
+
+def test_critic_ablation_runs_both_critics_at_batch_32_with_the_same_update_ratio():
+    base = sm.make_config("default")
+    variants = analysis.ablation_variants(base, {"critic": ["monolithic"]})
+    assert [c.critic for c in variants.values()] == ["inner", "monolithic"]
+    assert {c.batch_size for c in variants.values()} == {32}
+    assert {c.updates_per_env_step for c in variants.values()} == {base.updates_per_env_step}
+
+
+@pytest.mark.parametrize("axis,value", [(axis, values[1]) for axis, values in analysis.AXES.items()])
+def test_every_variant_takes_a_real_update(axis, value):
+    config = sm.make_config("default", hidden=(16, 16), repr_dim=8, batch_size=16, **{axis: value})
+    state = sm.init_train_state(jax.random.key(0), config, 2, 2)
+    buffer = sm.init_buffer(8, 10, 2, 2)
+    rng = np.random.default_rng(0)
+    buffer = sm.add_episodes(buffer, rng.uniform(0, 11, (8, 11, 2)).astype(np.float32),
+                             rng.uniform(-1, 1, (8, 10, 2)).astype(np.float32), np.full((8, 2), 10.0, np.float32))
+    new_state, metrics = sm.train_steps(state, buffer, jax.random.key(1), config, 3)
+    assert all(math.isfinite(float(v)) for v in metrics.values())
+    changed = jax.tree.map(lambda a, b: bool((a != b).any()), state.critic_params, new_state.critic_params)
+    assert all(jax.tree.leaves(changed))
+
+
+def test_mean_and_standard_error():
+    assert analysis.mean_se([1.0, 2.0, 3.0, 6.0]) == (3.0, pytest.approx(np.std([1, 2, 3, 6], ddof=1) / 2))
+    assert analysis.mean_se([4.0]) == (4.0, 0.0)
+    assert analysis.mean_se([]) == (None, None)
+
+
+def test_ablate_runs_end_to_end_and_plot_reads_it(tmp_path):
+    out = tmp_path / "ablation"
+    args = ["ablate", "--explore", "multi", "--task", "open", "--seeds", "2", "--steps", "1600", "--out", str(out)]
+    result = cli(*args)
+    assert result.returncode == 0, result.stderr
+    results = json.loads((out / "results.json").read_text())["results"]
+    assert set(results) == {"explore=single", "explore=multi"}
+    for entry in results.values():
+        assert entry["seeds"] == [0, 1] and 0.0 <= entry["final_eval_success"] <= 1.0
+        assert entry["cells_visited"] <= 16
+    for variant in results:
+        summary = json.loads((out / variant / "seed1" / "summary.json").read_text())
+        assert summary["env_steps"] == 1600 and summary["seed"] == 1
+    assert (out / "comparison.png").read_bytes()[:8] == PNG_MAGIC
+    assert "final eval success" in result.stdout
+
+    again = cli(*args, "--resume")
+    assert again.returncode == 0 and again.stdout.count("finished already") == 4
+    refused = cli(*args)
+    assert refused.returncode == 2 and "already exists" in refused.stderr
+
+    plotted = cli("plot", str(out), str(out / "explore=multi" / "seed0"))
+    assert plotted.returncode == 0, plotted.stderr
+    assert (out / "plot.png").read_bytes()[:8] == PNG_MAGIC
+    assert (out / "explore=multi" / "seed0" / "plot.png").read_bytes()[:8] == PNG_MAGIC
+
+
+@pytest.mark.parametrize("args,message", [
+    (["ablate", "--critic", "mlp"], "critic must be one of inner, monolithic; got 'mlp'"),
+    (["ablate", "--grid", "explore,colour"], "unknown --grid axis 'colour'; allowed: critic, explore"),
+    (["ablate"], "name at least one variant"),
+    (["plot", "nowhere"], "neither a run directory"),
+])
+def test_bad_ablation_and_plot_input_gets_one_line_and_exit_code_2(args, message, tmp_path):
+    result = cli(*args, cwd=tmp_path)
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [result.stderr.strip()] and message in result.stderr
+    assert list(tmp_path.iterdir()) == []
