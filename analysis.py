@@ -180,3 +180,86 @@ def plot_run(run_dir: Path, path: Path, max_trajectories: int = 12) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Evaluating a saved policy, perturbations, videos
+
+
+def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a success rate (sound at 0/n and n/n, unlike the normal interval)."""
+    if trials == 0:
+        return 0.0, 1.0
+    p = successes / trials
+    centre = (p + z**2 / (2 * trials)) / (1 + z**2 / trials)
+    half = z * math.sqrt(p * (1 - p) / trials + z**2 / (4 * trials**2)) / (1 + z**2 / trials)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def default_gl_backend() -> str:
+    """MuJoCo's offscreen backend: EGL where a GPU driver provides it, else OSMesa (Debian: libosmesa6)."""
+    import ctypes.util
+
+    return "osmesa" if ctypes.util.find_library("OSMesa") else "egl"
+
+
+def evaluate_run(run_dir: Path, episodes: int, seed: int, perturb: str | None = None,
+                 video: Path | None = None) -> dict:
+    """Success of a run's saved deterministic policy on its single goal over ``episodes`` episodes, with the
+    paper's perturbations (``static``: the object moved by δ ~ U(0, 0.05) m per axis at the start;
+    ``dynamic``: at the task's perturbation step) and optionally a GIF of the first episode."""
+    import os
+
+    if video is not None:
+        os.environ.setdefault("MUJOCO_GL", default_gl_backend())  # before mujoco is first imported
+    import sgcrl_mini as sm
+
+    config, policy_params = sm.load_policy(run_dir)
+    task = tasks.get_task(config.task)
+    if perturb is not None and not isinstance(task, tasks.SawyerTask):
+        raise ValueError(f"--perturb moves a Sawyer task's object; {task.name} is a point maze")
+    rng = np.random.default_rng(seed)
+    render = video is not None and isinstance(task, tasks.SawyerTask)
+    envs = task.make_envs(episodes, rng.integers(2**31 - 1), render=render)
+    rollout = {}
+    if perturb is not None:
+        step = 0 if perturb == "static" else task.perturb_step
+        rollout["perturb"] = (step, rng.uniform(0.0, 0.05, size=(episodes, 3)))
+    frames = [] if render else None
+    metrics, first_episode = sm.evaluate(policy_params, task, envs, frames=frames, **rollout)
+    successes = round(metrics["eval/success"] * episodes)
+    low, high = wilson_interval(successes, episodes)
+    if video is not None:
+        if render:
+            frames_gif(frames, video)
+        else:
+            maze_gif(task, first_episode, video)
+    return {"task": task.name, "episodes": episodes, "successes": successes, "success_rate": successes / episodes,
+            "ci95": [low, high], "perturb": perturb, **metrics}
+
+
+def frames_gif(frames: list[np.ndarray], path: Path, fps: int = 25) -> None:
+    """RGB frames (H, W, 3) to an animated GIF."""
+    from PIL import Image
+
+    images = [Image.fromarray(np.asarray(frame, dtype=np.uint8)) for frame in frames]
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
+
+
+def maze_gif(task: tasks.MazeTask, states: np.ndarray, path: Path, fps: int = 20) -> None:
+    """The point moving through the maze along ``states`` (T + 1, 2), as an animated GIF."""
+    plt = _pyplot()
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    fig, ax = plt.subplots(figsize=(4, 4))
+    draw_maze(ax, task)
+    (trail,) = ax.plot([], [], "b-", lw=1.5)
+    (point,) = ax.plot([], [], "bo", markersize=8)
+
+    def draw(t):
+        trail.set_data(states[: t + 1, 1], states[: t + 1, 0])
+        point.set_data(states[t : t + 1, 1], states[t : t + 1, 0])
+        return trail, point
+
+    FuncAnimation(fig, draw, frames=len(states), blit=True).save(path, writer=PillowWriter(fps=fps))
+    plt.close(fig)

@@ -460,18 +460,24 @@ class Episodes(NamedTuple):
     min_distance: np.ndarray  # (N,) closest Euclidean distance to the commanded goal
 
 
-def collect_episodes(envs: tasks.PointMaze, act: Callable[[np.ndarray, np.ndarray, int], np.ndarray],
-                     multi_goal: bool) -> Episodes:
-    """Run one episode in each env. ``act(states, goals, t)`` gives the actions.
+def collect_episodes(envs: tasks.Envs, act: Callable[[np.ndarray, np.ndarray, int], np.ndarray],
+                     multi_goal: bool, perturb: tuple[int, np.ndarray] | None = None,
+                     frames: list | None = None) -> Episodes:
+    """Run one episode in each env; ``act(states, goals, t)`` gives the actions.
 
-    This is the line of Alg. 1 that makes SGCRL: unless ``multi_goal``, every env is commanded with s*."""
+    This is the line of Alg. 1 that makes SGCRL: unless ``multi_goal``, every env is commanded with s*.
+    ``perturb = (t, deltas)`` moves each env's object by ``deltas[i]`` just before step t; ``frames`` collects
+    a rendered image of env 0 at every step."""
     states, goals = envs.reset(multi_goal=multi_goal)
-    episode_length = envs.task.episode_length
-    observations = [states]
-    actions = []
+    observations, actions = [states], []
     success = np.zeros(envs.num_envs, bool)
     min_distance = np.linalg.norm(goals - states, axis=-1)
-    for t in range(episode_length):
+    for t in range(envs.task.episode_length):
+        if perturb is not None and perturb[0] == t:
+            envs.perturb(perturb[1])
+            states = envs.observe()
+        if frames is not None:
+            frames.append(envs.render())
         action = np.asarray(act(states, goals, t), dtype=np.float64)
         states, reached = envs.step(action)
         observations.append(states)
@@ -481,26 +487,18 @@ def collect_episodes(envs: tasks.PointMaze, act: Callable[[np.ndarray, np.ndarra
     return Episodes(np.stack(observations, 1), np.stack(actions, 1), goals, success, min_distance)
 
 
-def evaluate(policy_params: Params, task: tasks.MazeTask, envs: tasks.PointMaze) -> tuple[dict, np.ndarray]:
-    """Success of the deterministic policy, commanded with s* from the fixed start (SPEC §6.1, §8 item 11).
-    Returns the metrics and the states of the first evaluation episode, (T + 1, obs_dim)."""
-    episodes = collect_episodes(envs, lambda s, g, t: policy_greedy(policy_params, s, g), multi_goal=False)
+def evaluate(policy_params: Params, task: tasks.Task, envs: tasks.Envs, **rollout) -> tuple[dict, np.ndarray]:
+    """Success of the deterministic policy tanh(mean), commanded with s* (SPEC §6.1, §8 item 11); ``rollout``
+    goes to ``collect_episodes``. Returns the metrics and the states of the first episode, (T + 1, obs_dim)."""
+    episodes = collect_episodes(envs, lambda s, g, t: policy_greedy(policy_params, s, g), multi_goal=False,
+                                **rollout)
     final_cells = envs.cells(episodes.observations[:, -1])
     metrics = {
         "eval/success": float(episodes.success.mean()),
         "eval/min_distance": float(episodes.min_distance.mean()),
-        "eval/final_goal_distance_cells": finite_or_none(np.mean(goal_distance_cells(task)[final_cells])),
+        "eval/final_goal_distance_cells": finite_or_none(np.mean(task.goal_distance_cells()[final_cells])),
     }
     return metrics, episodes.observations[0]
-
-
-def goal_distance_cells(task: tasks.MazeTask) -> np.ndarray:
-    """Maze (BFS) distance, in cells, from every flat cell index to the cell of s*; large where unreachable."""
-    walls = task.walls
-    goal_cell = tuple(tasks.cell_of(task.single_goal, walls.shape))
-    dist = tasks.maze_distances(walls, goal_cell).astype(np.float64).ravel()
-    dist[dist < 0] = np.inf
-    return dist
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -677,7 +675,7 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
         "train_state": init_train_state(key_init, config, task.obs_dim, task.action_dim),
         "buffer": init_buffer(capacity, episode_length, task.obs_dim, task.action_dim),
         "key": jax.random.key_data(key),
-        "visited": jnp.zeros(task.walls.size, bool),
+        "visited": jnp.zeros(task.num_cells, bool),
     }
     counters = Counters(next_eval=config.eval_every, next_checkpoint=config.checkpoint_every)
     if resume:
@@ -698,7 +696,7 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
     state, buffer = arrays["train_state"], arrays["buffer"]
     key = jax.random.wrap_key_data(arrays["key"])
     visited = np.array(arrays["visited"])
-    distance_to_goal = goal_distance_cells(task)
+    distance_to_goal = task.goal_distance_cells()
     steps_per_round = config.num_envs * episode_length
     timings = counters.timings
     start = time.perf_counter() - counters.wall_s

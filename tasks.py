@@ -104,7 +104,18 @@ class MazeTask:
     def single_goal(self) -> np.ndarray:
         return np.array(self.goal, dtype=np.float64)
 
-    def make_envs(self, num_envs: int, seed: int | np.random.SeedSequence) -> PointMaze:
+    @property
+    def num_cells(self) -> int:
+        return self.walls.size
+
+    def goal_distance_cells(self) -> np.ndarray:
+        """Maze (BFS) distance in cells from every flat cell index to the cell of s*; inf where unreachable."""
+        walls = self.walls
+        dist = maze_distances(walls, tuple(cell_of(self.single_goal, walls.shape))).astype(np.float64).ravel()
+        dist[dist < 0] = np.inf
+        return dist
+
+    def make_envs(self, num_envs: int, seed: int | np.random.SeedSequence, render: bool = False) -> PointMaze:
         return PointMaze(self, num_envs, np.random.default_rng(seed))
 
 
@@ -253,7 +264,191 @@ class PointMaze:
         reached = np.linalg.norm(self.goals - states, axis=-1) < self.task.success_radius
         return states.copy(), reached
 
+    def observe(self) -> np.ndarray:
+        return self.states.copy()
+
+    def perturb(self, deltas: np.ndarray) -> None:
+        raise ValueError("perturbations move a Sawyer task's object; a point maze has none")
+
+    def render(self) -> None:
+        raise ValueError("a point maze is drawn from its states (analysis.maze_gif), not rendered")
+
     def cells(self, states: np.ndarray) -> np.ndarray:
         """Flat cell index of each state, the unit of the exploration metric (distinct cells visited)."""
         cells = cell_of(states, self.walls.shape)
         return cells[..., 0] * self.walls.shape[1] + cells[..., 1]
+
+
+# ==============================================================================================================
+# Sawyer manipulation tasks on Meta-World v3 (SPEC §2)
+#
+# The state is [hand xyz (3), gripper opening (1), object part]; the goal has the same layout and is built by
+# hand as an "ideal" final state: the hand a little above (bin, box) or beside (peg) the object target, the
+# gripper at 0.4 (closed on the object), the object at its target. Meta-World's own observation, reward and
+# success are not used; its reset and step run unchanged (SPEC §2.6 trap 1) and their observation is dropped.
+
+GRIPPER_GOAL = 0.4
+BOX_QUAT_GOAL = np.array([0.707, 0.0, 0.0, 0.707])  # the lid upright, mujoco order (w, x, y, z)
+BIN_GOAL = np.array([0.12, 0.70, 0.02])  # a true constant (SPEC §2.2)
+# 1 cm cells of the object's xy inside the arm's reach, the unit of the exploration metric (paper fig. bins-visited).
+OBJECT_XY_LOW, OBJECT_XY_HIGH, CELL_SIZE = np.array([-0.5, 0.2]), np.array([0.5, 1.1]), 0.01
+
+
+@dataclass(frozen=True)
+class SawyerTask:
+    """A Meta-World v3 task in the paper's layout (SPEC §2.5)."""
+
+    name: str
+    env_name: str
+    kind: str  # "bin" | "box" | "peg"
+    obs_dim: int
+    hand_offset: tuple[float, float, float]
+    """Hand target minus object target in the goal state."""
+    perturb_step: int
+    """The step of the paper's dynamic perturbation (fig. perturb); bin has none in the paper."""
+    description: str = ""
+    episode_length: int = 150
+    action_dim: int = 4
+    start: str = "random"
+
+    @property
+    def goal_dim(self) -> int:
+        return self.obs_dim
+
+    @property
+    def goal(self) -> str:
+        return "(0.12, 0.70, 0.02)" if self.kind == "bin" else "metaworld's target, per episode"
+
+    @property
+    def num_cells(self) -> int:
+        shape = np.ceil((OBJECT_XY_HIGH - OBJECT_XY_LOW) / CELL_SIZE).astype(int)
+        return int(shape[0] * shape[1])
+
+    def goal_state(self, object_goal: np.ndarray) -> np.ndarray:
+        """[object target + hand offset, 0.4, object target (, q* for the box lid)]. (obs_dim,)"""
+        parts = [object_goal + np.array(self.hand_offset), [GRIPPER_GOAL], object_goal]
+        if self.kind == "box":
+            parts.append(BOX_QUAT_GOAL)
+        return np.concatenate(parts)
+
+    def success(self, states: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """The released wrappers' success rules (SPEC §2.2-§2.4). (..., obs_dim) -> (...) bool."""
+        error = states[..., 4:7] - goals[..., 4:7]
+        if self.kind == "bin":
+            return np.linalg.norm(error, axis=-1) < 0.05
+        if self.kind == "box":
+            quat_error = np.linalg.norm(states[..., 7:11] - goals[..., 7:11], axis=-1)
+            return (np.linalg.norm(error, axis=-1) < 0.08) & (quat_error < 0.08)
+        return np.linalg.norm(error * np.array([1.0, 2.0, 2.0]), axis=-1) < 0.07
+
+    def goal_distance_cells(self) -> np.ndarray:
+        """No maze distance here: every cell is at an unknown (inf) distance, logged as null."""
+        return np.full(self.num_cells, np.inf)
+
+    def cells(self, states: np.ndarray) -> np.ndarray:
+        """Flat index of the 1 cm cell of the object's xy (clipped to the reach box)."""
+        shape = np.ceil((OBJECT_XY_HIGH - OBJECT_XY_LOW) / CELL_SIZE).astype(int)
+        index = np.clip(np.floor((states[..., 4:6] - OBJECT_XY_LOW) / CELL_SIZE).astype(np.int64), 0, shape - 1)
+        return index[..., 0] * shape[1] + index[..., 1]
+
+    def make_envs(self, num_envs: int, seed: int | np.random.SeedSequence, render: bool = False) -> SawyerEnvs:
+        return SawyerEnvs(self, num_envs, np.random.default_rng(seed), render=render)
+
+
+SAWYER_TASKS = (
+    SawyerTask("sawyer-bin", "bin-picking-v3", "bin", obs_dim=7, hand_offset=(0.0, 0.0, 0.03), perturb_step=50,
+               description="Pick the block and place it in the blue bin at (0.12, 0.70, 0.02)."),
+    SawyerTask("sawyer-box", "box-close-v3", "box", obs_dim=11, hand_offset=(0.0, 0.0, 0.03), perturb_step=20,
+               description="Put the lid on the box, upright (the box moves every episode)."),
+    SawyerTask("sawyer-peg", "peg-insert-side-v3", "peg", obs_dim=7, hand_offset=(0.13, 0.0, 0.03),
+               perturb_step=50, description="Insert the peg sideways into the hole (the box moves every episode)."),
+)
+TASKS.update({task.name: task for task in SAWYER_TASKS})
+
+
+def make_metaworld_env(env_name: str, seed: int, render: bool):
+    """A Meta-World v3 env with a fresh, reproducible object and target every reset (SPEC §2.6)."""
+    from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+
+    kwargs = {"render_mode": "rgb_array", "camera_name": "corner", "width": 240, "height": 240} if render else {}
+    env = ALL_V3_ENVIRONMENTS[env_name](**kwargs)
+    env._partially_observable = False
+    env._freeze_rand_vec = False  # a new random configuration every reset
+    env._set_task_called = True  # step() refuses to run otherwise
+    env.seeded_rand_vec = True  # draw it from env.np_random, seeded below, not from the global RNG
+    env.seed(seed)
+    return env
+
+
+class SawyerEnvs:
+    """``num_envs`` Meta-World environments stepped one after another, with the interface of PointMaze."""
+
+    def __init__(self, task: SawyerTask, num_envs: int, rng: np.random.Generator, render: bool = False):
+        self.task = task
+        self.num_envs = num_envs
+        self.rng = rng
+        self.envs = [make_metaworld_env(task.env_name, int(seed), render)
+                     for seed in rng.integers(2**31 - 1, size=num_envs)]
+        self.goals = np.zeros((num_envs, task.obs_dim))
+
+    def state(self, env) -> np.ndarray:
+        """[hand (3), gripper opening (1), object part]: copies, never Meta-World's live views."""
+        hand = np.array(env.get_endeff_pos())
+        fingers = env._get_site_pos("rightEndEffector") - env._get_site_pos("leftEndEffector")
+        gripper = np.clip(np.linalg.norm(fingers) / 0.1, 0.0, 1.0)
+        if self.task.kind == "peg":
+            obj = env._get_site_pos("pegHead")
+        else:
+            obj = np.array(env._get_pos_objects())
+        parts = [hand, [gripper], obj]
+        if self.task.kind == "box":
+            parts.append(np.array(env._get_quat_objects()))
+        return np.concatenate(parts)
+
+    def object_goal(self, env, start_object: np.ndarray, multi_goal: bool) -> np.ndarray:
+        """The single goal's object part (bin: the constant; box, peg: Meta-World's target this episode), or with
+        ``multi_goal`` a point between the object's start and that target (SPEC §2.2-§2.4)."""
+        t = self.rng.uniform()
+        if self.task.kind == "bin":
+            if not multi_goal:
+                return BIN_GOAL.copy()
+            bin_point = env.data.body("bin_goal").xpos.copy() + self.rng.uniform(-0.05, 0.05, 3)
+            goal = t * bin_point + (1 - t) * start_object
+            goal[2] = self.rng.uniform(0.03, 0.12)  # the block in the air
+            return goal
+        target = np.array(env._target_pos)
+        return t * target + (1 - t) * start_object if multi_goal else target
+
+    def reset(self, multi_goal: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        states = []
+        for i, env in enumerate(self.envs):
+            env.reset()
+            state = self.state(env)
+            self.goals[i] = self.task.goal_state(self.object_goal(env, state[4:7], multi_goal))
+            states.append(state)
+        return np.stack(states), self.goals.copy()
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        for env, action in zip(self.envs, np.asarray(actions, dtype=np.float64)):
+            env.step(np.clip(action, -1.0, 1.0))
+        states = self.observe()
+        return states, self.task.success(states, self.goals)
+
+    def observe(self) -> np.ndarray:
+        return np.stack([self.state(env) for env in self.envs])
+
+    def cells(self, states: np.ndarray) -> np.ndarray:
+        return self.task.cells(states)
+
+    def perturb(self, deltas: np.ndarray) -> None:
+        """Move each env's object by ``deltas[i]`` metres through its free joint, velocity zeroed (SPEC §6.2)."""
+        for env, delta in zip(self.envs, np.asarray(deltas)):
+            env._set_obj_xyz(env.data.qpos[9:12].copy() + delta)
+
+    def render(self) -> np.ndarray:
+        """An RGB image of env 0, upright (the envs must be made with ``render=True``)."""
+        return np.flipud(self.envs[0].render())  # Meta-World v3's offscreen images come upside down
+
+
+Task = MazeTask | SawyerTask
+Envs = PointMaze | SawyerEnvs

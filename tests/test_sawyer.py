@@ -1,0 +1,164 @@
+"""The Sawyer tasks on Meta-World v3 (SPEC §2): layouts, goals, success rules, seeding, perturbation, video."""
+
+import ctypes.util
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import tasks
+
+ROOT = Path(__file__).parents[1]
+BIN, BOX, PEG = (tasks.get_task(name) for name in ("sawyer-bin", "sawyer-box", "sawyer-peg"))
+
+
+@pytest.fixture(scope="module")
+def resets():
+    """One reset of two envs of each task, seed 0."""
+    out = {}
+    for task in (BIN, BOX, PEG):
+        envs = task.make_envs(2, 0)
+        states, goals = envs.reset()
+        out[task.name] = (envs, states, goals)
+    return out
+
+
+@pytest.mark.parametrize("name,obs_dim", [("sawyer-bin", 7), ("sawyer-box", 11), ("sawyer-peg", 7)])
+def test_state_layout_is_hand_gripper_object(resets, name, obs_dim):
+    envs, states, goals = resets[name]
+    assert states.shape == goals.shape == (2, obs_dim)
+    env = envs.envs[0]
+    assert np.allclose(states[0, :3], env.get_endeff_pos())
+    assert states[0, 3] == pytest.approx(1.0, abs=0.02)  # the gripper starts open
+    if name == "sawyer-peg":
+        assert np.allclose(states[0, 4:7], env._get_site_pos("pegHead"))
+    else:
+        assert np.allclose(states[0, 4:7], env._get_pos_objects())
+    if name == "sawyer-box":
+        assert np.allclose(states[0, 7:11], [0.707, 0, 0, 0.707], atol=0.01)  # the lid starts upright
+
+
+def test_goals_are_the_papers_ideal_final_states(resets):
+    for name, offset in (("sawyer-bin", (0, 0, 0.03)), ("sawyer-box", (0, 0, 0.03)), ("sawyer-peg", (0.13, 0, 0.03))):
+        envs, _, goals = resets[name]
+        assert np.allclose(goals[:, :3] - goals[:, 4:7], offset)
+        assert np.all(goals[:, 3] == 0.4)
+    assert np.allclose(resets["sawyer-bin"][2][:, 4:7], [0.12, 0.70, 0.02])
+    for name in ("sawyer-box", "sawyer-peg"):  # Meta-World's random target of this episode
+        envs, _, goals = resets[name]
+        assert np.allclose(goals[0, 4:7], envs.envs[0]._target_pos) and not np.allclose(goals[0], goals[1])
+    assert np.allclose(resets["sawyer-box"][2][:, 7:], [0.707, 0, 0, 0.707])
+    peg_hole = resets["sawyer-peg"][2][:, 4:7]
+    assert np.all((-0.32 <= peg_hole[:, 0]) & (peg_hole[:, 0] <= -0.22) & (0.4 <= peg_hole[:, 1]) & (peg_hole[:, 1] <= 0.7))
+
+
+def placed(task, object_offset, quat_offset=0.0):
+    goal = task.goal_state(np.array([0.0, 0.7, 0.1]))
+    state = goal.copy()
+    state[4:7] += object_offset
+    if task.kind == "box":
+        state[7] += quat_offset
+    return state, goal
+
+
+@pytest.mark.parametrize("task,axis,inside,outside", [
+    (BIN, 0, 0.049, 0.051), (BIN, 2, 0.049, 0.051),
+    (BOX, 1, 0.079, 0.081),
+    (PEG, 0, 0.069, 0.071),  # x counts once ...
+    (PEG, 1, 0.0345, 0.0355),  # ... y and z twice
+    (PEG, 2, 0.0345, 0.0355),
+])
+def test_success_thresholds_on_placed_objects(task, axis, inside, outside):
+    for distance, expected in ((inside, True), (outside, False)):
+        offset = np.zeros(3)
+        offset[axis] = distance
+        state, goal = placed(task, offset)
+        assert bool(task.success(state, goal)) is expected
+
+
+def test_box_success_also_needs_the_lid_upright():
+    assert bool(BOX.success(*placed(BOX, np.zeros(3), quat_offset=0.079)))
+    assert not bool(BOX.success(*placed(BOX, np.zeros(3), quat_offset=0.081)))
+
+
+def test_bin_block_placed_at_the_goal_succeeds_in_the_simulator():
+    envs = BIN.make_envs(1, 0)
+    envs.reset()
+    env = envs.envs[0]
+    com_offset = env._get_pos_objects() - env.data.qpos[9:12]
+    env._set_obj_xyz(np.array([0.12, 0.70, 0.02]) - com_offset)
+    states = envs.observe()
+    assert np.allclose(states[0, 4:7], [0.12, 0.70, 0.02], atol=1e-6)
+    assert bool(BIN.success(states, envs.goals)[0])
+
+
+def test_the_same_seed_gives_identical_resets_and_first_steps():
+    a, b = BOX.make_envs(2, 5), BOX.make_envs(2, 5)
+    assert np.array_equal(a.reset()[1], b.reset()[1])
+    actions = np.full((2, 4), 0.5)
+    assert np.array_equal(a.step(actions)[0], b.step(actions)[0])
+    assert not np.array_equal(BOX.make_envs(2, 6).reset()[1], a.reset()[1])
+
+
+@pytest.mark.parametrize("task", [BIN, BOX, PEG], ids=lambda t: t.name)
+def test_perturbation_moves_the_object_by_exactly_delta(task):
+    envs = task.make_envs(2, 1)
+    envs.reset()
+    before = envs.observe()
+    delta = np.array([[0.01, 0.02, 0.03], [0.05, 0.0, 0.04]])
+    envs.perturb(delta)
+    after = envs.observe()
+    assert np.allclose(after[:, 4:7] - before[:, 4:7], delta, atol=1e-9)
+    assert np.allclose(after[:, :4], before[:, :4])
+
+
+def test_multi_goal_bin_goals_lie_between_block_and_bin_in_the_air():
+    envs = BIN.make_envs(20, 2)
+    states, goals = envs.reset(multi_goal=True)
+    assert np.all((goals[:, 6] >= 0.03) & (goals[:, 6] <= 0.12))
+    assert np.all(goals[:, 4] >= states[:, 4] - 0.06) and np.all(goals[:, 4] <= 0.17)
+
+
+def test_exploration_cells_are_1cm_of_object_xy():
+    base = np.zeros(7)
+    base[4:6] = (0.101, 0.701)
+    nudged = base.copy()
+    nudged[4] += 0.008
+    moved = base.copy()
+    moved[4] += 0.012
+    assert BIN.cells(base) == BIN.cells(nudged) != BIN.cells(moved)
+
+
+def gl_available():
+    return bool(ctypes.util.find_library("OSMesa") or ctypes.util.find_library("EGL"))
+
+
+def cli(*args):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "200"}
+    return subprocess.run([sys.executable, "-m", "cli", *args], capture_output=True, text=True, env=env, cwd=ROOT)
+
+
+def test_sawyer_smoke_run_trains_evaluates_perturbs_and_renders(tmp_path):
+    run = tmp_path / "box"
+    result = cli("train", "sawyer-box", "--steps", "1200", "--num-envs", "2", "--warmup-steps", "600",
+                 "--eval-every", "1200", "--eval-episodes", "2", "--hidden", "16,16", "--batch-size", "32",
+                 "--out", str(run))
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["episodes"] == 8 and summary["updates"] > 0 and summary["cells_visited"] >= 1
+    evaluated = cli("eval", str(run), "--episodes", "2", "--perturb", "dynamic")
+    assert evaluated.returncode == 0, evaluated.stderr
+    assert "success 0/2" in evaluated.stdout or "success 1/2" in evaluated.stdout or "success 2/2" in evaluated.stdout
+    if not gl_available():
+        pytest.skip("no OpenGL library for offscreen rendering (install libosmesa6)")
+    gif = tmp_path / "box.gif"
+    rendered = cli("eval", str(run), "--episodes", "1", "--video", str(gif))
+    assert rendered.returncode == 0, rendered.stderr
+    from PIL import Image
+
+    with Image.open(gif) as image:
+        assert image.size == (240, 240) and image.n_frames == 150
