@@ -775,6 +775,8 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
                 trajectories_file.write(json.dumps({"env_steps": counters.env_steps,
                                                     "states": np.round(trajectory, 3).tolist()}) + "\n")
                 counters.metrics_rows += 1
+                for f in logs:  # visible at once to anyone watching the run
+                    f.flush()
                 counters.window_episodes = counters.window_successes = 0
                 timings["log"] += time.perf_counter() - tick
 
