@@ -123,42 +123,21 @@ def _episode_length(name: str) -> int:
     return 100 if "11x11" in name else 50  # SPEC §1.3: env_utils.py:55-58
 
 
-TASKS: dict[str, MazeTask] = {
+TASKS: dict[str, MazeTask | SawyerTask] = {
     task.name: task
     for task in (
-        MazeTask(
-            name="spiral",
-            layout=SPIRAL11X11,
-            start=(5.0, 5.0),
-            goal=(10.0, 10.0),
-            episode_length=_episode_length("Spiral11x11"),
-            description="The paper's Spiral11x11: start in the centre, goal at the end of a 54-cell corridor.",
-        ),
-        MazeTask(
-            name="impossible",
-            layout=IMPOSSIBLE,
-            start=(0.0, 0.0),
-            goal=(8.5, 8.5),
-            # SPEC §1.5 [OURS]: the release has no launch entry; 100 steps lets the agent reach the dead ends.
-            episode_length=100,
-            description="The goal is the centre of a walled-off cell: nothing can reach it (paper §Impossible goals).",
-        ),
-        MazeTask(
-            name="u-maze",
-            layout=U5X5,
-            start=(4.5, 4.5),
-            goal=(2.5, 3.5),
-            episode_length=50,
-            description="Small spiral-like corridor (not in the paper): the goal is 15 cells away behind a wall.",
-        ),
-        MazeTask(
-            name="open",
-            layout=SMALL4X4,
-            start=(0.5, 0.5),
-            goal=(3.5, 3.5),
-            episode_length=50,
-            description="The empty Small 4x4 room, corner to corner: a quick check that learning works.",
-        ),
+        MazeTask("spiral", SPIRAL11X11, start=(5.0, 5.0), goal=(10.0, 10.0),
+                 episode_length=_episode_length("Spiral11x11"),
+                 description="The paper's Spiral11x11: start in the centre, goal at the end of a 54-cell corridor."),
+        # SPEC §1.5 [OURS]: the release has no launch entry; 100 steps lets the agent reach the dead ends.
+        MazeTask("impossible", IMPOSSIBLE, start=(0.0, 0.0), goal=(8.5, 8.5), episode_length=100,
+                 description="The goal is the centre of a walled-off cell: nothing can reach it "
+                             "(paper §Impossible goals)."),
+        MazeTask("u-maze", U5X5, start=(4.5, 4.5), goal=(2.5, 3.5), episode_length=50,
+                 description="Small spiral-like corridor (not in the paper): the goal is 15 cells away behind "
+                             "a wall."),
+        MazeTask("open", SMALL4X4, start=(0.5, 0.5), goal=(3.5, 3.5), episode_length=50,
+                 description="The empty Small 4x4 room, corner to corner: a quick check that learning works."),
     )
 }
 
