@@ -68,8 +68,9 @@ def mean_se(values: list[float]) -> tuple[float | None, float | None]:
 
 
 def read_run(run_dir: Path) -> dict:
-    """A finished run's summary and its learning curve."""
-    summary = json.loads((run_dir / "summary.json").read_text())
+    """A run's summary (None while it is still running) and its learning curve."""
+    summary_path = run_dir / "summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     return {"summary": summary, "rows": rows}
 
@@ -169,12 +170,19 @@ def plot_run(run_dir: Path, path: Path, max_trajectories: int = 12) -> None:
     axes[1].plot(steps, [row["train/cells_visited"] for row in run["rows"]], marker=marker)
     axes[1].set_xlabel("env steps")
     axes[1].set_ylabel("cells visited (cumulative)")
-    draw_maze(axes[2], task)
+    maze = isinstance(task, tasks.MazeTask)
+    if maze:
+        draw_maze(axes[2], task)
+    else:  # a top view of the object's path
+        axes[2].set_xlabel("object x (m)")
+        axes[2].set_ylabel("object y (m)")
+        axes[2].set_aspect("equal")
     chosen = trajectories[:: max(1, math.ceil(len(trajectories) / max_trajectories))]
     colours = plt.cm.viridis(np.linspace(0, 1, max(len(chosen), 1)))
     for colour, trajectory in zip(colours, chosen):
         states = np.array(trajectory["states"])
-        axes[2].plot(states[:, 1], states[:, 0], color=colour, lw=1.5, label=f"{trajectory['env_steps']:,}")
+        x, y = (states[:, 1], states[:, 0]) if maze else (states[:, 4], states[:, 5])
+        axes[2].plot(x, y, color=colour, lw=1.5, label=f"{trajectory['env_steps']:,}")
     axes[2].legend(fontsize=6, title="env steps", title_fontsize=7, loc="center left", bbox_to_anchor=(1, 0.5))
     fig.suptitle(f"{run_dir}: {config['task']}, seed {config['seed']}")
     fig.tight_layout()

@@ -6,6 +6,7 @@ update: updates/s of one jitted update per call (batch sampled by the host, the 
         large float32 matmul measured in the same process, as this CPU's practical peak.
 env:    env steps/s of the vectorised maze with random actions at 1, 16, 64, 256 envs, and of collection with the
         policy in the loop (one jitted policy call per step).
+sawyer: env steps/s of each Sawyer task with random actions, one env and four stepped in a loop (reset included).
 Each figure is the median over --repeats timed repetitions.
 """
 
@@ -119,9 +120,26 @@ def bench_env(repeats, steps=200):
     return results
 
 
+def bench_sawyer(repeats, steps=150):
+    """Env steps/s of each Sawyer task with random actions: one env, and N envs stepped in a loop."""
+    results = {}
+    for name in ("sawyer-bin", "sawyer-box", "sawyer-peg"):
+        for n in (1, 4):
+            envs = tasks.get_task(name).make_envs(n, 0)
+            actions = np.random.default_rng(0).uniform(-1, 1, (steps, n, 4))
+
+            def run():
+                envs.reset()
+                for a in actions:
+                    envs.step(a)
+
+            results[f"{name}_{n}_envs"] = round(n * steps / timed(run, repeats))
+    return results
+
+
 def main():
     parser = argparse.ArgumentParser()
-    parser.add_argument("what", choices=["update", "env"])
+    parser.add_argument("what", choices=["update", "env", "sawyer"])
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     if args.what == "update":
@@ -131,8 +149,10 @@ def main():
         for row in rows:
             row["fraction_of_matmul_rate"] = round(row["gflops_fused"] / peak, 3)
         print(json.dumps({"matmul_2048_gflops": round(peak, 1), "updates": rows}, indent=1))
-    else:
+    elif args.what == "env":
         print(json.dumps(bench_env(args.repeats), indent=1))
+    else:
+        print(json.dumps(bench_sawyer(args.repeats), indent=1))
 
 
 if __name__ == "__main__":
