@@ -102,6 +102,8 @@ def train(
                                                      "[preset's]"),
     updates_per_env_step: Optional[float] = typer.Option(None, help="Gradient updates per env step. [preset's]"),
     batch_size: Optional[int] = typer.Option(None, min=2, help="Minibatch size B. [preset's]"),
+    batches: Optional[str] = typer.Option(None, help="'iid' rows, or 'episodes': each fused call walks B episodes "
+                                                     "through consecutive times, as the release does. [iid]"),
     num_envs: Optional[int] = typer.Option(None, min=1, help="Parallel environments. [preset's]"),
     hidden: Optional[str] = typer.Option(None, help="Hidden layer sizes, e.g. 256,256. [preset's]"),
     eval_every: Optional[int] = typer.Option(None, min=1, help="Evaluate every this many env steps. [10000]"),
@@ -122,8 +124,9 @@ def train(
 
     options = dict(task=task, seed=seed, env_steps=steps, explore=explore, actor_goals=actor_goals,
                    critic=critic, entropy=entropy, updates_per_env_step=updates_per_env_step,
-                   batch_size=batch_size, num_envs=num_envs, hidden=parse_hidden(hidden), eval_every=eval_every,
-                   eval_episodes=eval_episodes, warmup_steps=warmup_steps, checkpoint_every=checkpoint_every)
+                   batch_size=batch_size, batches=batches, num_envs=num_envs, hidden=parse_hidden(hidden),
+                   eval_every=eval_every, eval_episodes=eval_episodes, warmup_steps=warmup_steps,
+                   checkpoint_every=checkpoint_every)
     if resume and force:
         fail("--resume and --force exclude each other: --resume continues a run, --force overwrites it")
     try:

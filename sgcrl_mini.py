@@ -48,6 +48,7 @@ CRITICS = ("inner", "monolithic")
 EXPLORE_MODES = ("single", "multi")
 ACTOR_GOALS = ("mixed", "single")
 ENTROPY_MODES = ("off", "adaptive")
+BATCH_MODES = ("iid", "episodes")
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,8 @@ class Config:
     critic: str = _param("inner", "Critic: 'inner' = φ(s,a)·ψ(g); 'monolithic' = one MLP Q(s,a,g).")
     entropy: str = _param("off", "Entropy coefficient α: 'off' = 0 as released; 'adaptive' = target entropy 0.")
     batch_size: int = _param(256, "Minibatch size B: rows of the B×B logits matrix.")
+    batches: str = _param("iid", "Rows of a batch: 'iid' = each its own episode and time; 'episodes' = each "
+                                 "fused call walks B episodes through consecutive times, as the release does.")
     learning_rate: float = _param(3e-4, "Adam learning rate (critic, actor and α).")
     adam_eps: float = _param(1e-7, "Adam epsilon (the release's 1e-7, not optax's 1e-8).")
     gamma: float = _param(0.99, "Discount γ: future goals are s_{t+Δ} with Δ ~ Geom(1-γ), truncated.")
@@ -78,7 +81,8 @@ class Config:
     checkpoint_every: int = _param(100_000, "Write a checkpoint every this many env steps (and at the end).")
 
     def __post_init__(self):
-        choices = {"explore": EXPLORE_MODES, "actor_goals": ACTOR_GOALS, "critic": CRITICS, "entropy": ENTROPY_MODES}
+        choices = {"explore": EXPLORE_MODES, "actor_goals": ACTOR_GOALS, "critic": CRITICS, "entropy": ENTROPY_MODES,
+                   "batches": BATCH_MODES}
         for name, allowed in choices.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}")
@@ -199,13 +203,16 @@ def future_offsets(key: jax.Array, horizon: jax.Array, gamma: float) -> jax.Arra
     return jnp.clip(delta, 1, horizon)
 
 
-def sample_batch(buffer: EpisodeBuffer, key: jax.Array, batch_size: int, gamma: float) -> Batch:
+def sample_batch(buffer: EpisodeBuffer, key: jax.Array, batch_size: int, gamma: float,
+                 episode: jax.Array | None = None, t: jax.Array | None = None) -> Batch:
     """B rows (s_t, a_t, s_{t+Δ}), each from an independently drawn episode (SPEC §3.3 item 4), so that the
-    other rows' future states are negatives drawn from the marginal over future states."""
+    other rows' future states are negatives drawn from the marginal over future states. ``episode`` and ``t``,
+    both (B,), fix the rows' episodes and times instead of drawing them; Δ is always drawn."""
     key_episode, key_time, key_offset = jax.random.split(key, 3)
     episode_length = buffer.actions.shape[1]
-    episode = jax.random.randint(key_episode, (batch_size,), 0, buffer.size)
-    t = jax.random.randint(key_time, (batch_size,), 0, episode_length)
+    if episode is None:
+        episode = jax.random.randint(key_episode, (batch_size,), 0, buffer.size)
+        t = jax.random.randint(key_time, (batch_size,), 0, episode_length)
     future_t = t + future_offsets(key_offset, episode_length - t, gamma)
     return Batch(
         state=buffer.observations[episode, t],
@@ -435,12 +442,22 @@ def train_steps(state: TrainState, buffer: EpisodeBuffer, key: jax.Array, config
     """``num_updates`` updates fused with ``lax.scan``, each on a fresh batch sampled inside the jit.
     Returns the new state and the metrics averaged over the updates."""
 
-    def one_update(state, key):
+    episode_length = buffer.actions.shape[1]
+    key, key_episode, key_shift = jax.random.split(key, 3)
+    # batches="episodes": the release's transposed episode batches (SPEC §3.3). The call draws B episodes, each
+    # at a random shift, and its updates walk through consecutive time steps of those same B episodes.
+    episode = jax.random.randint(key_episode, (config.batch_size,), 0, buffer.size)
+    shift = jax.random.randint(key_shift, (config.batch_size,), 0, episode_length)
+
+    def one_update(state, inputs):
+        key, k = inputs
         key_batch, key_update = jax.random.split(key)
-        batch = sample_batch(buffer, key_batch, config.batch_size, config.gamma)
+        rows = (episode, (shift + k) % episode_length) if config.batches == "episodes" else (None, None)
+        batch = sample_batch(buffer, key_batch, config.batch_size, config.gamma, *rows)
         return update(state, batch, key_update, config)
 
-    state, metrics = jax.lax.scan(one_update, state, jax.random.split(key, num_updates))
+    inputs = (jax.random.split(key, num_updates), jnp.arange(num_updates))
+    state, metrics = jax.lax.scan(one_update, state, inputs)
     return state, jax.tree.map(jnp.mean, metrics)
 
 

@@ -59,6 +59,20 @@ def test_sampled_rows_pair_each_state_with_a_strictly_later_state_of_the_same_ep
     assert len(np.unique(state[:, 0])) == 50  # rows come from independently drawn episodes
 
 
+def test_rows_can_be_fixed_to_given_episodes_and_times():
+    episode, t = jnp.array([3, 7, 7]), jnp.array([0, 5, 9])
+    batch = sm.sample_batch(make_buffer(), KEY, 3, 0.99, episode, t)
+    assert np.asarray(batch.state).tolist() == [[3, 0], [7, 5], [7, 9]]
+    assert np.all(np.asarray(batch.future_state)[:, 1] > np.asarray(t))
+
+
+def test_episode_batches_train_like_iid_batches():
+    config = small_config(batches="episodes")
+    state = sm.init_train_state(KEY, config, 2, 2)
+    new_state, metrics = sm.train_steps(state, make_buffer(), KEY, config, 5)
+    assert int(new_state.critic_opt_state[0].count) == 5 and math.isfinite(float(metrics["critic_loss"]))
+
+
 def test_buffer_is_fifo_over_whole_episodes():
     buffer = make_buffer(num_episodes=5)
     assert int(buffer.size) == 5
