@@ -401,6 +401,9 @@ class SawyerEnvs:
     def reset(self, multi_goal: bool = False) -> tuple[np.ndarray, np.ndarray]:
         states = []
         for i, env in enumerate(self.envs):
+            # Reseeded from self.rng every episode, so one generator (checkpointed by the training loop) holds all
+            # the randomness and a resumed run replays exactly the episodes of an uninterrupted one.
+            env.seed(int(self.rng.integers(2**31 - 1)))
             env.reset()
             state = self.state(env)
             self.goals[i] = self.task.goal_state(self.object_goal(env, state[4:7], multi_goal))
