@@ -105,6 +105,8 @@ def train(
     batches: Optional[str] = typer.Option(None, help="'iid' rows, or 'episodes': each fused call walks B episodes "
                                                      "through consecutive times, as the release does. [iid]"),
     num_envs: Optional[int] = typer.Option(None, min=1, help="Parallel environments. [preset's]"),
+    actor_lag: Optional[int] = typer.Option(None, min=0, help="Emulated asynchronous actors: env i collects with "
+                                                              "the policy of i mod (LAG + 1) rounds ago. [0]"),
     hidden: Optional[str] = typer.Option(None, help="Hidden layer sizes, e.g. 256,256. [preset's]"),
     eval_every: Optional[int] = typer.Option(None, min=1, help="Evaluate every this many env steps. [10000]"),
     eval_episodes: Optional[int] = typer.Option(None, min=1, help="Episodes per evaluation. [10]"),
@@ -124,7 +126,8 @@ def train(
 
     options = dict(task=task, seed=seed, env_steps=steps, explore=explore, actor_goals=actor_goals,
                    critic=critic, entropy=entropy, updates_per_env_step=updates_per_env_step,
-                   batch_size=batch_size, batches=batches, num_envs=num_envs, hidden=parse_hidden(hidden),
+                   batch_size=batch_size, batches=batches, num_envs=num_envs, actor_lag=actor_lag,
+                   hidden=parse_hidden(hidden),
                    eval_every=eval_every, eval_episodes=eval_episodes, warmup_steps=warmup_steps,
                    checkpoint_every=checkpoint_every)
     if resume and force:

@@ -59,6 +59,8 @@ class Config:
     seed: int = _param(0, "Seed of everything: network init, sampling, environment noise.")
     env_steps: int = _param(2_000_000, "Environment steps to train for, all parallel envs together.")
     num_envs: int = _param(4, "Parallel environments collecting in lockstep (the release runs 4 actors).")
+    actor_lag: int = _param(0, "Emulate asynchronous actors: env i collects with the policy of i mod "
+                               "(actor_lag + 1) rounds ago.")
     explore: str = _param("single", "Goal of each exploration episode: 'single' = s* (SGCRL), 'multi' = sampled.")
     actor_goals: str = _param("mixed", "Actor-loss goals: 'mixed' = half future, half rolled; 'single' = s*.")
     critic: str = _param("inner", "Critic: 'inner' = φ(s,a)·ψ(g); 'monolithic' = one MLP Q(s,a,g).")
@@ -97,6 +99,8 @@ class Config:
             raise ValueError(f"hidden must be positive integers; got {self.hidden!r}")
         if self.warmup_steps < 0:
             raise ValueError(f"warmup_steps must be >= 0; got {self.warmup_steps!r}")
+        if not isinstance(self.actor_lag, int) or not 0 <= self.actor_lag < self.num_envs:
+            raise ValueError(f"actor_lag must be an integer in [0, num_envs); got {self.actor_lag!r}")
         if not 0 < self.gamma < 1:
             raise ValueError(f"gamma must be in (0, 1); got {self.gamma!r}")
         if not self.learning_rate > 0 or not self.adam_eps > 0:
@@ -688,8 +692,11 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
     key, key_init = jax.random.split(jax.random.key(config.seed))
     episode_length = task.episode_length
     capacity = max(config.buffer_steps // (episode_length + 1), config.num_envs)
+    initial_state = init_train_state(key_init, config, task.obs_dim, task.action_dim)
     arrays = {
-        "train_state": init_train_state(key_init, config, task.obs_dim, task.action_dim),
+        "train_state": initial_state,
+        # The policies of the last actor_lag + 1 rounds, newest first: env i collects with lagged_policies[i % n].
+        "lagged_policies": [initial_state.policy_params] * (config.actor_lag + 1),
         "buffer": init_buffer(capacity, episode_length, task.obs_dim, task.action_dim),
         "key": jax.random.key_data(key),
         "visited": jnp.zeros(task.num_cells, bool),
@@ -710,7 +717,7 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
         (run_dir / "metrics.jsonl").write_text("")
         (run_dir / "trajectories.jsonl").write_text("")
         (run_dir / "episodes.csv").write_text(",".join(EPISODE_COLUMNS) + "\n")
-    state, buffer = arrays["train_state"], arrays["buffer"]
+    state, buffer, lagged_policies = arrays["train_state"], arrays["buffer"], arrays["lagged_policies"]
     key = jax.random.wrap_key_data(arrays["key"])
     visited = np.array(arrays["visited"])
     distance_to_goal = task.goal_distance_cells()
@@ -729,7 +736,8 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
             f.flush()
             os.fsync(f.fileno())
         counters.wall_s = time.perf_counter() - start
-        tree = {"train_state": state, "buffer": buffer, "key": jax.random.key_data(key), "visited": visited}
+        tree = {"train_state": state, "lagged_policies": lagged_policies, "buffer": buffer,
+                "key": jax.random.key_data(key), "visited": visited}
         meta = {"config": config.to_json(), "counters": dataclasses.asdict(counters),
                 "rng_states": {name: rng.bit_generator.state for name, rng in rngs.items()}}
         save_checkpoint(run_dir, tree, meta)
@@ -742,8 +750,7 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
                 act = lambda s, g, t: action_rng.uniform(-1.0, 1.0, size=(config.num_envs, task.action_dim))
             else:
                 key, key_round = jax.random.split(key)
-                keys = jax.random.split(key_round, episode_length)
-                act = lambda s, g, t, p=state.policy_params, keys=keys: policy_sample(p, s, g, keys[t])
+                act = partial(lagged_actions, lagged_policies, jax.random.split(key_round, episode_length))
             batch = collect_episodes(envs, act, multi_goal=config.explore == "multi")
             buffer = add_episodes(buffer, batch.observations, batch.actions, batch.commanded_goals)
             cells = envs.cells(batch.observations)
@@ -777,6 +784,7 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
                     counters.update_debt -= config.updates_per_call
                     counters.last_metrics = {k: float(v) for k, v in metrics.items()}
                     check_finite(counters, run_dir)
+            lagged_policies = [state.policy_params] + lagged_policies[:-1]
             timings["update"] += time.perf_counter() - tick
 
             finished = counters.env_steps >= config.env_steps
@@ -822,6 +830,18 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
     summary = run_summary(config, counters, visited, distance_to_goal, time.perf_counter() - start)
     write_json_atomic(run_dir / "summary.json", summary)
     return summary
+
+
+def lagged_actions(policies: list[Params], keys: jax.Array, states: np.ndarray, goals: np.ndarray,
+                   t: int) -> np.ndarray:
+    """Sampled actions at step t, env i acting with ``policies[i % len(policies)]``. (N, action_dim)."""
+    groups = [np.arange(lag, len(states), len(policies)) for lag in range(len(policies))]
+    sampled = [np.asarray(policy_sample(params, states[group], goals[group], jax.random.fold_in(keys[t], lag)))
+               for lag, (params, group) in enumerate(zip(policies, groups))]
+    actions = np.empty((len(states), sampled[0].shape[1]))
+    for group, group_actions in zip(groups, sampled):
+        actions[group] = group_actions
+    return actions
 
 
 def finite_or_none(value: float) -> float | None:

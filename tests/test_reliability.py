@@ -107,9 +107,11 @@ def test_sigkill_leaves_a_loadable_checkpoint_and_resume_completes_the_same_run(
     assert_same_run(run_dir, reference)
 
 
-def test_resume_in_process_matches_an_uninterrupted_run(tmp_path):
+@pytest.mark.parametrize("actor_lag", [0, 3])
+def test_resume_in_process_matches_an_uninterrupted_run(tmp_path, actor_lag):
     config = sm.make_config("default", task="open", env_steps=4000, num_envs=4, hidden=(16, 16), batch_size=8,
-                            warmup_steps=400, eval_every=400, eval_episodes=2, checkpoint_every=10_000)
+                            warmup_steps=400, eval_every=400, eval_episodes=2, checkpoint_every=10_000,
+                            actor_lag=actor_lag)
     whole = sm.train(config, tmp_path / "whole")
     rounds = iter(range(10_000))
     part = sm.train(config, tmp_path / "part", should_stop=lambda: next(rounds) == 7)

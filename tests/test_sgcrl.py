@@ -73,6 +73,17 @@ def test_episode_batches_train_like_iid_batches():
     assert int(new_state.critic_opt_state[0].count) == 5 and math.isfinite(float(metrics["critic_loss"]))
 
 
+def test_lagged_actors_act_with_the_policy_of_their_group():
+    config = small_config()
+    old = sm.init_train_state(jax.random.key(1), config, 2, 2).policy_params
+    new = sm.init_train_state(jax.random.key(2), config, 2, 2).policy_params
+    states, goals = np.full((6, 2), 3.0), np.full((6, 2), 9.0)
+    keys = jax.random.split(KEY, 4)
+    actions = sm.lagged_actions([new, old], keys, states, goals, t=2)
+    assert np.allclose(actions[0::2], sm.policy_sample(new, states[0::2], goals[0::2], jax.random.fold_in(keys[2], 0)))
+    assert np.allclose(actions[1::2], sm.policy_sample(old, states[1::2], goals[1::2], jax.random.fold_in(keys[2], 1)))
+
+
 def test_buffer_is_fifo_over_whole_episodes():
     buffer = make_buffer(num_episodes=5)
     assert int(buffer.size) == 5
