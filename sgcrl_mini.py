@@ -477,7 +477,8 @@ class Episodes(NamedTuple):
     observations: np.ndarray  # (N, T + 1, obs_dim)
     actions: np.ndarray  # (N, T, action_dim)
     commanded_goals: np.ndarray  # (N, goal_dim)
-    success: np.ndarray  # (N,) bool: within the success radius at some step after an action
+    success: np.ndarray  # (N,) bool: reached the commanded goal at some step after an action
+    single_goal_success: np.ndarray  # (N,) bool: reached s* (the same as success unless goals were sampled)
     min_distance: np.ndarray  # (N,) closest Euclidean distance to the commanded goal
 
 
@@ -492,6 +493,7 @@ def collect_episodes(envs: tasks.Envs, act: Callable[[np.ndarray, np.ndarray, in
     states, goals = envs.reset(multi_goal=multi_goal)
     observations, actions = [states], []
     success = np.zeros(envs.num_envs, bool)
+    single_goal_success = np.zeros(envs.num_envs, bool)
     min_distance = np.linalg.norm(goals - states, axis=-1)
     for t in range(envs.task.episode_length):
         if perturb is not None and perturb[0] == t:
@@ -504,8 +506,10 @@ def collect_episodes(envs: tasks.Envs, act: Callable[[np.ndarray, np.ndarray, in
         observations.append(states)
         actions.append(action)
         success |= reached
+        single_goal_success |= envs.reached_single_goal(states)
         min_distance = np.minimum(min_distance, np.linalg.norm(goals - states, axis=-1))
-    return Episodes(np.stack(observations, 1), np.stack(actions, 1), goals, success, min_distance)
+    return Episodes(np.stack(observations, 1), np.stack(actions, 1), goals, success, single_goal_success,
+                    min_distance)
 
 
 def evaluate(policy_params: Params, task: tasks.Task, envs: tasks.Envs, **rollout) -> tuple[dict, np.ndarray]:
@@ -527,7 +531,8 @@ def evaluate(policy_params: Params, task: tasks.Task, envs: tasks.Envs, **rollou
 
 RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "trajectories.jsonl", "checkpoint.npz",
              "checkpoint.json", "summary.json")
-EPISODE_COLUMNS = ("episode", "env_steps", "success", "min_distance", "closest_goal_distance_cells")
+EPISODE_COLUMNS = ("episode", "env_steps", "success", "single_goal_success", "min_distance",
+                   "closest_goal_distance_cells")
 
 
 def write_json_atomic(path: Path, data: dict) -> None:
@@ -761,14 +766,14 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
             tick = time.perf_counter()
             for i in range(config.num_envs):
                 counters.episodes += 1
-                success = bool(batch.success[i])
-                if success and counters.first_success_episode is None:
+                success, reached_single_goal = bool(batch.success[i]), bool(batch.single_goal_success[i])
+                if reached_single_goal and counters.first_success_episode is None:
                     counters.first_success_episode = counters.episodes
                 counters.window_episodes += 1
                 counters.window_successes += success
                 episode_writer.writerow([counters.episodes, counters.env_steps + (i + 1) * episode_length,
-                                         int(success), round(float(batch.min_distance[i]), 4),
-                                         finite_or_none(closest[i])])
+                                         int(success), int(reached_single_goal),
+                                         round(float(batch.min_distance[i]), 4), finite_or_none(closest[i])])
             counters.episode_rows += config.num_envs
             counters.env_steps += steps_per_round
             timings["log"] += time.perf_counter() - tick

@@ -219,6 +219,7 @@ class PointMaze:
 
     def reset(self, multi_goal: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Fixed start and single goal s*, or with ``multi_goal`` a random goal then a random start per env."""
+        self.single_goals = np.tile(self.task.single_goal, (self.num_envs, 1))
         if multi_goal:
             self.goals = self.sample_free_states(self.num_envs)
             self.states = self.sample_free_states(self.num_envs)
@@ -245,6 +246,10 @@ class PointMaze:
 
     def observe(self) -> np.ndarray:
         return self.states.copy()
+
+    def reached_single_goal(self, states: np.ndarray) -> np.ndarray:
+        """Whether each state is within the success radius of s* (whatever goal the episode was commanded)."""
+        return np.linalg.norm(self.single_goals - states, axis=-1) < self.task.success_radius
 
     def perturb(self, deltas: np.ndarray) -> None:
         raise ValueError("perturbations move a Sawyer task's object; a point maze has none")
@@ -369,6 +374,7 @@ class SawyerEnvs:
         self.envs = [make_metaworld_env(task.env_name, int(seed), render)
                      for seed in rng.integers(2**31 - 1, size=num_envs)]
         self.goals = np.zeros((num_envs, task.obs_dim))
+        self.single_goals = np.zeros((num_envs, task.obs_dim))
 
     def state(self, env) -> np.ndarray:
         """[hand (3), gripper opening (1), object part]: copies, never Meta-World's live views."""
@@ -384,19 +390,19 @@ class SawyerEnvs:
             parts.append(np.array(env._get_quat_objects()))
         return np.concatenate(parts)
 
-    def object_goal(self, env, start_object: np.ndarray, multi_goal: bool) -> np.ndarray:
-        """The single goal's object part (bin: the constant; box, peg: Meta-World's target this episode), or with
-        ``multi_goal`` a point between the object's start and that target (SPEC §2.2-§2.4)."""
+    def single_object_goal(self, env) -> np.ndarray:
+        """The single goal's object part: bin, the constant; box and peg, Meta-World's target this episode."""
+        return BIN_GOAL.copy() if self.task.kind == "bin" else np.array(env._target_pos)
+
+    def sampled_object_goal(self, env, start_object: np.ndarray) -> np.ndarray:
+        """A range-of-difficulties goal: a point between the object's start and the target (SPEC §2.2-§2.4)."""
         t = self.rng.uniform()
         if self.task.kind == "bin":
-            if not multi_goal:
-                return BIN_GOAL.copy()
             bin_point = env.data.body("bin_goal").xpos.copy() + self.rng.uniform(-0.05, 0.05, 3)
             goal = t * bin_point + (1 - t) * start_object
             goal[2] = self.rng.uniform(0.03, 0.12)  # the block in the air
             return goal
-        target = np.array(env._target_pos)
-        return t * target + (1 - t) * start_object if multi_goal else target
+        return t * np.array(env._target_pos) + (1 - t) * start_object
 
     def reset(self, multi_goal: bool = False) -> tuple[np.ndarray, np.ndarray]:
         states = []
@@ -406,7 +412,9 @@ class SawyerEnvs:
             env.seed(int(self.rng.integers(2**31 - 1)))
             env.reset()
             state = self.state(env)
-            self.goals[i] = self.task.goal_state(self.object_goal(env, state[4:7], multi_goal))
+            self.single_goals[i] = self.task.goal_state(self.single_object_goal(env))
+            self.goals[i] = (self.task.goal_state(self.sampled_object_goal(env, state[4:7])) if multi_goal
+                             else self.single_goals[i])
             states.append(state)
         return np.stack(states), self.goals.copy()
 
@@ -418,6 +426,9 @@ class SawyerEnvs:
 
     def observe(self) -> np.ndarray:
         return np.stack([self.state(env) for env in self.envs])
+
+    def reached_single_goal(self, states: np.ndarray) -> np.ndarray:
+        return self.task.success(states, self.single_goals)
 
     def cells(self, states: np.ndarray) -> np.ndarray:
         return self.task.cells(states)

@@ -39,7 +39,13 @@ def test_state_layout_is_hand_gripper_object(resets, name, obs_dim):
     else:
         assert np.allclose(states[0, 4:7], env._get_pos_objects())
     if name == "sawyer-box":
-        assert np.allclose(states[0, 7:11], [0.707, 0, 0, 0.707], atol=0.01)  # the lid starts upright
+        assert np.linalg.norm(states[0, 7:11]) == pytest.approx(1.0)  # the lid's orientation, a unit quaternion
+
+
+def test_the_lid_usually_starts_upright():
+    states, _ = BOX.make_envs(8, 0).reset()
+    upright = np.linalg.norm(states[:, 7:11] - [0.707, 0, 0, 0.707], axis=1) < 0.01
+    assert upright.mean() >= 0.75  # Meta-World now and then resets it tilted against the box
 
 
 def test_goals_are_the_papers_ideal_final_states(resets):

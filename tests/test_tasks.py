@@ -111,3 +111,10 @@ def test_same_seed_gives_the_same_noise():
 def test_unknown_task_names_the_allowed_values():
     with pytest.raises(ValueError, match="allowed: spiral, impossible"):
         tasks.get_task("spirall")
+
+
+def test_first_success_means_reaching_s_star_even_when_goals_are_sampled():
+    envs = spiral_envs(2)
+    _, goals = envs.reset(multi_goal=True)
+    assert not np.allclose(goals, [10.0, 10.0])
+    assert envs.reached_single_goal(np.array([[10.0, 9.5], [5.0, 5.0]])).tolist() == [True, False]
