@@ -138,9 +138,11 @@ def plot_comparison(runs_by_variant: dict[str, list[dict]], path: Path, title: s
 
 
 def draw_maze(ax, task: tasks.MazeTask) -> None:
-    """Walls as dark squares, rows downward, with the start and s* marked."""
+    """Walls as dark squares (free cells transparent, so it can go over a heatmap), rows downward, with the
+    start and s* marked."""
     walls = task.walls
-    ax.imshow(walls, cmap="Greys", origin="upper", extent=(0, walls.shape[1], walls.shape[0], 0), vmin=0, vmax=1.3)
+    ax.imshow(np.where(walls == 1, 1.0, np.nan), cmap="Greys", origin="upper", vmin=0, vmax=1.3,
+              extent=(0, walls.shape[1], walls.shape[0], 0))
     ax.plot(task.start[1], task.start[0], "rD", markersize=8, label="start")
     ax.plot(task.goal[1], task.goal[0], "*", color="gold", markersize=16, markeredgecolor="k", label="s*")
     ax.set_xlim(0, walls.shape[1])

@@ -84,7 +84,6 @@ heat = np.log10(1 + visits.reshape(spiral.walls.shape))
 image = ax.imshow(np.where(spiral.walls == 1, np.nan, heat), cmap="magma", origin="upper",
                   extent=(0, 11, 11, 0))
 analysis.draw_maze(ax, spiral)
-ax.imshow(np.where(spiral.walls == 1, 1.0, np.nan), cmap="Greys", vmin=0, vmax=1.3, extent=(0, 11, 11, 0))
 fig.colorbar(image, ax=ax, label="log10(1 + visits)")
 ax.set_title("where random episodes go")
 plt.show()

@@ -97,8 +97,8 @@ def value_map(critic_params, goal):
 
 fig, axes = plt.subplots(1, 2, figsize=(11, 5))
 for ax, goal in zip(axes, ((3.5, 5.5), spiral.goal)):
-    analysis.draw_maze(ax, spiral)
     image = ax.imshow(value_map(trained.critic_params, goal), cmap="coolwarm", extent=(0, 11, 11, 0))
+    analysis.draw_maze(ax, spiral)
     ax.plot(goal[1], goal[0], "k*", markersize=14)
     ax.set_title(f"max_a φ(s,a)·ψ(g), g = {goal}")
     fig.colorbar(image, ax=ax)
