@@ -43,8 +43,9 @@ state = sm.init_train_state(jax.random.key(0), config, 2, 2)
 # %% [markdown]
 # ## The logits matrix, before and after training
 #
-# At initialisation every logit is close to zero, so the loss is about
-# $\log B + 0.01 \log^2 B$. Training on random-walk data makes the diagonal stand out.
+# At initialisation the logits are small, so the loss is about $\log B + 0.01 \log^2 B$ (a little above it
+# here: the maze's coordinates reach 11, so the initial logits are not quite zero). Training on random-walk
+# data makes the diagonal stand out.
 
 # %%
 batch = sm.sample_batch(buffer, jax.random.key(1), config.batch_size, config.gamma)

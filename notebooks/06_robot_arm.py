@@ -87,8 +87,8 @@ visited = set(explore_envs.cells(states).tolist())
 for t in range(bin_task.episode_length):
     states, _ = explore_envs.step(rng.uniform(-1, 1, (EPISODES, 4)))
     visited.update(explore_envs.cells(states).tolist())
-print(f"{EPISODES} random episodes visited {len(visited)} distinct 1 cm cells of the block's xy "
-      f"(one per episode at the start: {EPISODES})")
+print(f"{EPISODES} random episodes visited {len(visited)} distinct 1 cm cells of the block's xy; "
+      f"their {EPISODES} starting positions alone account for up to {EPISODES}")
 
 # %% [markdown]
 # ## Exercises
