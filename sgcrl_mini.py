@@ -764,18 +764,7 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
             timings["collect"] += time.perf_counter() - tick
 
             tick = time.perf_counter()
-            for i in range(config.num_envs):
-                counters.episodes += 1
-                success, reached_single_goal = bool(batch.success[i]), bool(batch.single_goal_success[i])
-                if reached_single_goal and counters.first_success_episode is None:
-                    counters.first_success_episode = counters.episodes
-                counters.window_episodes += 1
-                counters.window_successes += success
-                episode_writer.writerow([counters.episodes, counters.env_steps + (i + 1) * episode_length,
-                                         int(success), int(reached_single_goal),
-                                         round(float(batch.min_distance[i]), 4), finite_or_none(closest[i])])
-            counters.episode_rows += config.num_envs
-            counters.env_steps += steps_per_round
+            record_episodes(counters, batch, closest, episode_writer, episode_length)
             timings["log"] += time.perf_counter() - tick
 
             # Update (Alg. 1, line 4).
@@ -835,6 +824,23 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
     summary = run_summary(config, counters, visited, distance_to_goal, time.perf_counter() - start)
     write_json_atomic(run_dir / "summary.json", summary)
     return summary
+
+
+def record_episodes(counters: Counters, batch: Episodes, closest: np.ndarray, writer, episode_length: int) -> None:
+    """Count a round's episodes (the first to reach s* is the first success) and write one row of
+    episodes.csv for each."""
+    for i in range(len(batch.success)):
+        counters.episodes += 1
+        success, reached_single_goal = bool(batch.success[i]), bool(batch.single_goal_success[i])
+        if reached_single_goal and counters.first_success_episode is None:
+            counters.first_success_episode = counters.episodes
+        counters.window_episodes += 1
+        counters.window_successes += success
+        writer.writerow([counters.episodes, counters.env_steps + (i + 1) * episode_length, int(success),
+                         int(reached_single_goal), round(float(batch.min_distance[i]), 4),
+                         finite_or_none(closest[i])])
+    counters.episode_rows += len(batch.success)
+    counters.env_steps += len(batch.success) * episode_length
 
 
 def lagged_actions(policies: list[Params], keys: jax.Array, states: np.ndarray, goals: np.ndarray,
