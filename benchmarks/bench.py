@@ -95,19 +95,22 @@ def bench_update(config, repeats, fused=50, calls=20):
             "gflops_fused": round(fused_rate * flops / 1e9, 1)}
 
 
+def random_action_rate(task, num_envs, steps, repeats):
+    """Env steps/s of ``num_envs`` envs of ``task`` under uniform random actions, reset included."""
+    envs = task.make_envs(num_envs, 0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (steps, num_envs, task.action_dim))
+
+    def run():
+        envs.reset()
+        for a in actions:
+            envs.step(a)
+
+    return round(num_envs * steps / timed(run, repeats))
+
+
 def bench_env(repeats, steps=200):
     task = tasks.get_task("spiral")
-    results = {}
-    for n in (1, 16, 64, 256):
-        envs = task.make_envs(n, 0)
-        actions = np.random.default_rng(0).uniform(-1, 1, (steps, n, 2))
-
-        def run():
-            envs.reset()
-            for a in actions:
-                envs.step(a)
-
-        results[f"random_actions_{n}_envs"] = round(n * steps / timed(run, repeats))
+    results = {f"random_actions_{n}_envs": random_action_rate(task, n, steps, repeats) for n in (1, 16, 64, 256)}
     config = sm.make_config("default")
     params = sm.init_train_state(jax.random.key(0), config, 2, 2).policy_params
     for n in (16, 64):
@@ -122,19 +125,8 @@ def bench_env(repeats, steps=200):
 
 def bench_sawyer(repeats, steps=150):
     """Env steps/s of each Sawyer task with random actions: one env, and N envs stepped in a loop."""
-    results = {}
-    for name in ("sawyer-bin", "sawyer-box", "sawyer-peg"):
-        for n in (1, 4):
-            envs = tasks.get_task(name).make_envs(n, 0)
-            actions = np.random.default_rng(0).uniform(-1, 1, (steps, n, 4))
-
-            def run():
-                envs.reset()
-                for a in actions:
-                    envs.step(a)
-
-            results[f"{name}_{n}_envs"] = round(n * steps / timed(run, repeats))
-    return results
+    return {f"{name}_{n}_envs": random_action_rate(tasks.get_task(name), n, steps, repeats)
+            for name in ("sawyer-bin", "sawyer-box", "sawyer-peg") for n in (1, 4)}
 
 
 def main():
