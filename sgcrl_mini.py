@@ -376,8 +376,11 @@ def actor_loss(policy_params: Params, critic_params: Params, log_alpha: jax.Arra
     values = critic_value(critic_params, states, actions, goals)
     alpha = jnp.exp(log_alpha) if config.entropy == "adaptive" else 0.0
     loss = jnp.mean(alpha * log_prob - values)
-    _, std = policy_gaussian(policy_params, states, goals)
-    metrics = {"actor_loss": loss, "entropy": -jnp.mean(log_prob), "policy_std": jnp.mean(std)}
+    mean, std = policy_gaussian(policy_params, states, goals)
+    metrics = {"actor_loss": loss, "entropy": -jnp.mean(log_prob), "policy_std": jnp.mean(std),
+               # Rows whose pre-tanh mean is past 5 on some dimension: tanh' < 2e-4 there, so the actor's
+               # gradient through the mean has all but vanished (with α = 0 the policy freezes; BENCHMARKS.md).
+               "policy_saturation": jnp.mean(jnp.max(jnp.abs(mean), axis=-1) > 5.0)}
     return loss, metrics
 
 

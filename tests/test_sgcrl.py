@@ -216,6 +216,18 @@ def test_adaptive_alpha_moves_the_entropy_toward_target_zero(std_bias, direction
     assert np.sign(float(new_state.log_alpha) - float(state.log_alpha)) == direction
 
 
+@pytest.mark.parametrize("mean_bias,saturated", [(0.0, 0.0), (7.0, 1.0), (-7.0, 1.0)])
+def test_policy_saturation_counts_rows_whose_pre_tanh_mean_is_past_five(mean_bias, saturated):
+    config = small_config()
+    state = sm.init_train_state(KEY, config, 2, 2)
+    mean_layer = state.policy_params["mean"][0]
+    mean_layer["w"] = jnp.zeros_like(mean_layer["w"])  # the pre-tanh mean is 10·tanh(bias / 10) in every row
+    mean_layer["b"] = jnp.array([mean_bias, 0.0])
+    _, metrics = sm.actor_loss(state.policy_params, state.critic_params, state.log_alpha, random_batch(), KEY,
+                               config)
+    assert float(metrics["policy_saturation"]) == saturated
+
+
 def test_updates_on_one_batch_drive_the_critic_loss_down():
     config = small_config()
     state = sm.init_train_state(KEY, config, 2, 2)

@@ -1,0 +1,72 @@
+"""What a trained spiral policy can do, read off a run's checkpoint (BENCHMARKS.md, Findings).
+
+python benchmarks/probe.py RUN_DIR [RUN_DIR ...]
+
+For each run: (1) how saturated the policy is: over every pair (state, goal) of free-cell centres, the
+fraction whose pre-tanh mean exceeds 5 or 9 in magnitude on some action dimension, the median of tanh'(mean)
+(the factor every actor gradient passes through) and the median std; (2) how far it can go: the greedy
+policy, started at the task's fixed start and commanded with the centre of the cell k steps along the maze
+from the start (k = 2, 4, ..., and s* itself), over 10 episodes: success, and the median cell it ends in
+(as maze steps from the start).
+"""
+
+import json
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parents[1]))
+import sgcrl_mini as sm  # noqa: E402
+import tasks  # noqa: E402
+
+DEPTHS = (2, 4, 6, 8, 12, 16, 20)
+
+
+def saturation(policy_params, task) -> str:
+    free = tasks.free_cells(task.walls) + 0.5
+    states, goals = np.repeat(free, len(free), 0), np.tile(free, (len(free), 1))
+    mean, std = (np.asarray(x) for x in sm.policy_gaussian(policy_params, jnp.asarray(states, jnp.float32),
+                                                            jnp.asarray(goals, jnp.float32)))
+    peak = np.abs(mean).max(axis=1)
+    slope = 1.0 - np.tanh(np.abs(mean)) ** 2
+    return (f"|mean| > 5 on {np.mean(peak > 5):.2f} of pairs, > 9 on {np.mean(peak > 9):.2f}; "
+            f"median tanh'(mean) {np.median(slope):.1e}; median std {np.median(std):.1e}")
+
+
+def reach(policy_params, task, episodes: int = 10) -> str:
+    from_start = tasks.maze_distances(task.walls, tuple(int(x) for x in task.start))
+    by_depth = {int(from_start[tuple(c)]): tuple(c) for c in tasks.free_cells(task.walls)}
+    targets = [(f"{d}", np.array(by_depth[d]) + 0.5) for d in DEPTHS if d in by_depth]
+    targets.append(("s*", task.single_goal))
+    envs = task.make_envs(episodes, 0)
+    out = []
+    for name, goal in targets:
+        states, _ = envs.reset()
+        envs.goals = np.tile(goal, (episodes, 1))
+        reached = np.zeros(episodes, bool)
+        for _ in range(task.episode_length):
+            states, now = envs.step(np.asarray(sm.policy_greedy(policy_params, states, envs.goals)))
+            reached |= now
+        end = np.median([from_start[tuple(c)] for c in tasks.cell_of(states, task.walls.shape)])
+        out.append(f"{name}: {reached.mean():.1f} (ends at {end:.0f})")
+    return "  ".join(out)
+
+
+def main():
+    for name in sys.argv[1:]:
+        run = Path(name)
+        config = sm.Config.from_json(json.loads((run / "config.json").read_text()))
+        task = tasks.get_task(config.task)
+        template = {"train_state": sm.init_train_state(jax.random.key(0), config, task.obs_dim, task.action_dim)}
+        arrays, meta = sm.load_checkpoint(run, template)
+        policy = arrays["train_state"].policy_params
+        print(f"{run} ({meta['counters']['updates']:,} updates, {meta['counters']['env_steps']:,} env steps)")
+        print("  saturation:", saturation(policy, task))
+        print("  reach from the start, by maze steps:", reach(policy, task))
+
+
+if __name__ == "__main__":
+    main()
