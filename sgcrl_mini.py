@@ -136,11 +136,12 @@ class Config:
 
 # `paper` is tab:hyperparameters exactly: one update of batch 256 per environment step. `default` changes only
 # engineering knobs (parallel envs, replay ratio, fusion) that make the same algorithm cheaper on a CPU;
-# BENCHMARKS.md records the measurements behind it.
+# BENCHMARKS.md records the measurements behind it. Its 3M env steps: on the spiral no seed of five explored
+# within 0.8M, three did by 3M and one reached s* (BENCHMARKS.md, section 3).
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "default": {"num_envs": 16, "updates_per_env_step": 0.25, "hidden": (64, 64), "entropy": "adaptive",
-                "env_steps": 1_000_000},
+                "env_steps": 3_000_000},
 }
 
 
