@@ -757,10 +757,10 @@ def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress],
             tick = time.perf_counter()
             if counters.env_steps < config.warmup_steps:
                 act = lambda s, g, t: action_rng.uniform(-1.0, 1.0, size=(config.num_envs, task.action_dim))
+                batch = collect_episodes(envs, act, multi_goal=config.explore == "multi")
             else:
                 key, key_round = jax.random.split(key)
-                act = partial(lagged_actions, lagged_policies, jax.random.split(key_round, episode_length))
-            batch = collect_episodes(envs, act, multi_goal=config.explore == "multi")
+                batch = collect_with_policies(envs, lagged_policies, key_round, multi_goal=config.explore == "multi")
             buffer = add_episodes(buffer, batch.observations, batch.actions, batch.commanded_goals)
             cells = envs.cells(batch.observations)
             visited[np.unique(cells)] = True
@@ -845,6 +845,50 @@ def record_episodes(counters: Counters, batch: Episodes, closest: np.ndarray, wr
                          finite_or_none(closest[i])])
     counters.episode_rows += len(batch.success)
     counters.env_steps += len(batch.success) * episode_length
+
+
+def collect_with_policies(envs: tasks.Envs, policies: list[Params], key: jax.Array, multi_goal: bool) -> Episodes:
+    """One training round: an episode in each env with sampled actions, env i acting with
+    ``policies[i % len(policies)]`` and the step-t key ``fold_in(split(key, T)[t], i % len(policies))``.
+
+    A point maze runs the whole episode in one jitted call (:func:`rollout_maze`); other tasks step their
+    simulators from Python (:func:`collect_episodes` with :func:`lagged_actions`). Both give the same episodes."""
+    keys = jax.random.split(key, envs.task.episode_length)
+    if not isinstance(envs, tasks.PointMaze):
+        return collect_episodes(envs, partial(lagged_actions, policies, keys), multi_goal=multi_goal)
+    start, goals = envs.reset(multi_goal=multi_goal)
+    noise = envs.draw_noise(envs.task.episode_length)
+    states, actions = rollout_maze(tuple(policies), envs.walls, start, goals, keys, noise)
+    states, actions = np.asarray(states, np.float64), np.asarray(actions, np.float64)
+    envs.states = states[-1].copy()
+    observations = np.concatenate([start[:, None], states.transpose(1, 0, 2)], axis=1)
+    distance = np.linalg.norm(goals[:, None] - observations, axis=-1)  # (N, T + 1)
+    single_goal_distance = np.linalg.norm(envs.single_goals[:, None] - observations, axis=-1)
+    radius = envs.task.success_radius
+    return Episodes(observations, actions.transpose(1, 0, 2), goals, (distance[:, 1:] < radius).any(1),
+                    (single_goal_distance[:, 1:] < radius).any(1), distance.min(1))
+
+
+@jax.jit
+def rollout_maze(policies: tuple[Params, ...], walls: jax.Array, start: jax.Array, goals: jax.Array,
+                 keys: jax.Array, noise: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """T steps of (sampled action, ``tasks.slide``) under ``lax.scan``: the actions of :func:`lagged_actions`
+    and the dynamics of ``PointMaze.step``, with its noise ``noise`` (T, N, 2) drawn beforehand. Returns the
+    post-step states and the actions, both (T, N, 2)."""
+    num_envs = start.shape[0]
+    groups = [np.arange(lag, num_envs, len(policies)) for lag in range(len(policies))]
+
+    def step(states, inputs):
+        key, step_noise = inputs
+        actions = jnp.zeros_like(states)
+        for lag, (params, group) in enumerate(zip(policies, groups)):
+            sampled, _ = sample_action(params, states[group], goals[group], jax.random.fold_in(key, lag))
+            actions = actions.at[group].set(sampled)
+        next_states = tasks.slide(walls, states, jnp.clip(actions + step_noise, -1.0, 1.0))
+        return next_states, (next_states, actions)
+
+    _, (states, actions) = jax.lax.scan(step, jnp.asarray(start, jnp.float32), (keys, noise))
+    return states, actions
 
 
 def lagged_actions(policies: list[Params], keys: jax.Array, states: np.ndarray, goals: np.ndarray,

@@ -3,8 +3,10 @@
 A point maze is a 2-D point in continuous cell units, ``state = (row, col)``, moving through a grid of walls
 (``walls[row, col] == 1``). It is the "point_Spiral11x11" environment of the paper's Fig. `fig:envs`.
 
-Every maze here is *vectorised*: one :class:`PointMaze` steps ``num_envs`` independent points at once in
-NumPy, each seeded through one ``np.random.Generator`` (no global RNG). The observation of the agent is the
+Every maze here is *vectorised*: one :class:`PointMaze` steps ``num_envs`` independent points at once, each
+seeded through one ``np.random.Generator`` (no global RNG). The wall-sliding substeps are one jitted JAX
+function, :func:`slide`, so that the training loop can also run a whole episode of policy and maze inside one
+``lax.scan`` (``sgcrl_mini.rollout_maze``) with exactly the dynamics of :meth:`PointMaze.step`. The observation of the agent is the
 state alone; the goal is handed to the policy separately, and the critic never sees the commanded goal.
 
 Facts this module implements (each has a test in ``tests/test_tasks.py``):
@@ -22,6 +24,8 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 # Layouts (SPEC §1.1): 1 = wall, indexed walls[row, col].
@@ -159,12 +163,23 @@ def cell_of(states: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return np.clip(np.floor(states), 0, upper).astype(np.int64)
 
 
-def is_blocked(states: np.ndarray, walls: np.ndarray) -> np.ndarray:
+def is_blocked(states: jax.Array, walls: jax.Array) -> jax.Array:
     """True where a state lies outside ``[0, H] x [0, W]`` or inside a wall cell. (..., 2) -> (...)."""
     height, width = walls.shape
     outside = (states < 0).any(-1) | (states[..., 0] > height) | (states[..., 1] > width)
-    cells = cell_of(states, walls.shape)
+    cells = jnp.clip(jnp.floor(states), 0, jnp.array(walls.shape) - 1).astype(jnp.int32)
     return outside | (walls[cells[..., 0], cells[..., 1]] == 1)
+
+
+@jax.jit
+def slide(walls: jax.Array, states: jax.Array, actions: jax.Array) -> jax.Array:
+    """One step of SPEC §1.3 after the noise: 10 substeps of dt = 0.1; in each, axis 0 then axis 1 moves by
+    ``dt * action`` and the move is kept only if it is not blocked (per-axis wall sliding). (N, 2) -> (N, 2)."""
+    for _ in range(PointMaze.substeps):
+        for axis in (0, 1):
+            tentative = states.at[:, axis].add(PointMaze.dt * actions[:, axis])
+            states = jnp.where(is_blocked(tentative, walls)[:, None], states, tentative)
+    return states
 
 
 def free_cells(walls: np.ndarray) -> np.ndarray:
@@ -231,18 +246,17 @@ class PointMaze:
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, 2)
-        actions = actions + self.rng.normal(0.0, self.action_noise, size=actions.shape)
-        actions = np.clip(actions, -1.0, 1.0)
-        states = self.states.copy()
-        for _ in range(self.substeps):
-            for axis in (0, 1):
-                tentative = states.copy()
-                tentative[:, axis] += self.dt * actions[:, axis]
-                accept = ~is_blocked(tentative, self.walls)
-                states[accept] = tentative[accept]
+        actions = np.clip(actions + self.draw_noise(), -1.0, 1.0)
+        states = np.asarray(slide(self.walls, self.states, actions), dtype=np.float64)
         self.states = states
         reached = np.linalg.norm(self.goals - states, axis=-1) < self.task.success_radius
         return states.copy(), reached
+
+    def draw_noise(self, steps: int | None = None) -> np.ndarray:
+        """The action noise N(0, 0.01²) of one step, (N, 2), or of ``steps`` steps, (steps, N, 2): the same
+        numbers, in the same order, as that many calls of :meth:`step` would draw."""
+        shape = (self.num_envs, 2) if steps is None else (steps, self.num_envs, 2)
+        return self.rng.normal(0.0, self.action_noise, size=shape)
 
     def observe(self) -> np.ndarray:
         return self.states.copy()

@@ -84,6 +84,22 @@ def test_lagged_actors_act_with_the_policy_of_their_group():
     assert np.allclose(actions[1::2], sm.policy_sample(old, states[1::2], goals[1::2], jax.random.fold_in(keys[2], 1)))
 
 
+
+@pytest.mark.parametrize("multi_goal", [False, True])
+def test_maze_rollout_in_one_jit_gives_the_episodes_of_the_python_loop(multi_goal):
+    import tasks
+    from functools import partial
+
+    task = tasks.get_task("spiral")
+    config = small_config()
+    policies = [sm.init_train_state(jax.random.key(s), config, 2, 2).policy_params for s in (1, 2)]
+    fused = sm.collect_with_policies(task.make_envs(6, 3), policies, KEY, multi_goal=multi_goal)
+    keys = jax.random.split(KEY, task.episode_length)
+    loop = sm.collect_episodes(task.make_envs(6, 3), partial(sm.lagged_actions, policies, keys), multi_goal=multi_goal)
+    assert np.ptp(fused.observations[:, -1], axis=0).max() > 0.5  # the envs went different ways
+    for name in sm.Episodes._fields:
+        assert np.array_equal(getattr(fused, name), getattr(loop, name)), name
+
 def test_buffer_is_fifo_over_whole_episodes():
     buffer = make_buffer(num_episodes=5)
     assert int(buffer.size) == 5
