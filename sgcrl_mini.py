@@ -22,6 +22,7 @@ import dataclasses
 import json
 import math
 import os
+import sys
 import time
 import zipfile
 from dataclasses import dataclass, field
@@ -947,4 +948,16 @@ def run_summary(config: Config, counters: Counters, visited: np.ndarray, distanc
         "closest_goal_distance_cells": finite_or_none(distance_to_goal[visited].min()),
         "final_metrics": counters.last_metrics,
         "time_fractions": {k: round(v / max(wall_s, 1e-9), 4) for k, v in counters.timings.items()},
+        "peak_rss_mb": peak_rss_mb(),
     }
+
+
+def peak_rss_mb() -> float | None:
+    """Peak resident memory of this process in MiB (for a resumed run, of the last process); None where the
+    platform has no ``resource`` module (Windows)."""
+    try:
+        import resource
+    except ImportError:
+        return None
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux, bytes on macOS
+    return round(peak / (2**20 if sys.platform == "darwin" else 2**10), 1)

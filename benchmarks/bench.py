@@ -113,13 +113,18 @@ def bench_env(repeats, steps=200):
     results = {f"random_actions_{n}_envs": random_action_rate(task, n, steps, repeats) for n in (1, 16, 64, 256)}
     config = sm.make_config("default")
     params = sm.init_train_state(jax.random.key(0), config, 2, 2).policy_params
+    key = jax.random.key(0)
     for n in (16, 64):
         envs = task.make_envs(n, 0)
-        keys = jax.random.split(jax.random.key(0), task.episode_length)
+        keys = jax.random.split(key, task.episode_length)
         act = lambda s, g, t: sm.policy_sample(params, s, g, keys[t])  # noqa: E731
         sm.collect_episodes(envs, act, multi_goal=False)
         seconds = timed(lambda: sm.collect_episodes(envs, act, multi_goal=False), repeats)
-        results[f"policy_collection_{n}_envs"] = round(n * task.episode_length / seconds)
+        results[f"policy_collection_python_loop_{n}_envs"] = round(n * task.episode_length / seconds)
+        # What `train` runs on a maze: the whole episode of policy and maze in one jitted lax.scan.
+        sm.collect_with_policies(envs, [params], key, multi_goal=False)
+        seconds = timed(lambda: sm.collect_with_policies(envs, [params], key, multi_goal=False), repeats)
+        results[f"policy_collection_fused_{n}_envs"] = round(n * task.episode_length / seconds)
     return results
 
 

@@ -80,6 +80,10 @@ def test_train_writes_a_complete_run_directory_and_force_replaces_it(tmp_path):
                 "final_eval_success", "best_eval_success", "cells_visited"):
         assert key in summary
     assert summary["env_steps"] == 1600 and summary["episodes"] == 32 and summary["updates"] > 0
+    assert set(summary["time_fractions"]) == {"collect", "update", "evaluate", "log"}
+    assert 0.9 <= sum(summary["time_fractions"].values()) <= 1.001  # the timed parts are (almost) all of it
+    if sys.platform == "linux":  # a process holding JAX and XLA: hundreds of MiB, not bytes or GiB
+        assert 100 < summary["peak_rss_mb"] < 20_000
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     assert [row["env_steps"] for row in rows] == [800, 1600]
     trajectories = [json.loads(line) for line in (run_dir / "trajectories.jsonl").read_text().splitlines()]
