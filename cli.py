@@ -249,6 +249,8 @@ def ablate(
     task: str = typer.Option("spiral", help=f"Task: {', '.join(tasks.TASKS)}."),
     seeds: int = typer.Option(5, min=1, help="Seeds per variant: 0, 1, ..., N-1."),
     steps: Optional[int] = typer.Option(None, min=1, help="Environment steps per run. [preset's]"),
+    batch_size: Optional[int] = typer.Option(None, min=1, help="Batch size of every run (the critic ablation "
+                                                              "keeps 32). [preset's]"),
     preset: str = typer.Option("default", help="Preset of every run: default or paper."),
     out: Optional[Path] = typer.Option(None, help="Ablation directory. [ablations/NAME]"),
     force: bool = typer.Option(False, "--force", help="Overwrite the ablation directory if it exists."),
@@ -272,7 +274,7 @@ def ablate(
     if resume and force:
         fail("--resume and --force exclude each other")
     try:
-        base = sgcrl_mini.make_config(preset, task=task, env_steps=steps)
+        base = sgcrl_mini.make_config(preset, task=task, env_steps=steps, batch_size=batch_size)
         variants = analysis.ablation_variants(base, varied)
     except ValueError as error:
         fail(str(error))

@@ -136,13 +136,14 @@ class Config:
 
 
 # `paper` is tab:hyperparameters exactly: one update of batch 256 per environment step. `default` changes only
-# engineering knobs (parallel envs, replay ratio, fusion) that make the same algorithm cheaper on a CPU;
-# BENCHMARKS.md records the measurements behind it. Its 3M env steps: on the spiral no seed of five explored
-# within 0.8M, three did by 3M and one reached s* (BENCHMARKS.md, section 3).
+# engineering knobs (parallel envs, replay ratio, batch size, network width) and the entropy option, which make
+# the same algorithm cheaper on a CPU; BENCHMARKS.md records the measurements behind each. Batch 64 and 8M env
+# steps (about 20 minutes on one core): on the spiral, within 20 minutes four seeds of five explored and two
+# solved it, against three and one within 31 minutes (3M env steps) at batch 256 (section 3).
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
-    "default": {"num_envs": 16, "updates_per_env_step": 0.25, "hidden": (64, 64), "entropy": "adaptive",
-                "env_steps": 3_000_000},
+    "default": {"num_envs": 16, "updates_per_env_step": 0.25, "hidden": (64, 64), "batch_size": 64,
+                "entropy": "adaptive", "env_steps": 8_000_000},
 }
 
 

@@ -74,8 +74,6 @@ def bench_update(config, repeats, fused=50, calls=20):
         jax.block_until_ready(s)
 
     run_single()
-    single_rate = calls * 5 / timed(run_single, repeats)
-
     tick = time.perf_counter()
     jax.block_until_ready(sm.train_steps(state, buffer, key, config, fused))
     compile_fused = time.perf_counter() - tick
@@ -86,12 +84,19 @@ def bench_update(config, repeats, fused=50, calls=20):
             s, _ = sm.train_steps(s, buffer, jax.random.fold_in(key, i), config, fused)
         jax.block_until_ready(s)
 
-    fused_rate = calls * fused / timed(run_fused, repeats)
+    # Alternate the two, so that the host's drift in speed falls on both alike; the ratio is the median of the
+    # ratios of back-to-back pairs.
+    single_rates, fused_rates = [], []
+    for _ in range(repeats):
+        single_rates.append(calls * 5 / timed(run_single, 1))
+        fused_rates.append(calls * fused / timed(run_fused, 1))
+    single_rate, fused_rate = statistics.median(single_rates), statistics.median(fused_rates)
+    ratio = statistics.median(f / s for f, s in zip(fused_rates, single_rates))
     return {"batch_size": config.batch_size, "hidden": list(config.hidden), "repr_dim": config.repr_dim,
             "critic": config.critic, "mflop_per_update": round(flops / 1e6, 1),
             "compile_s_single": round(compile_single, 2), "compile_s_fused": round(compile_fused, 2),
             "updates_per_s_single": round(single_rate, 1), f"updates_per_s_fused_{fused}": round(fused_rate, 1),
-            "fused_over_single": round(fused_rate / single_rate, 2),
+            "fused_over_single": round(ratio, 2),
             "gflops_fused": round(fused_rate * flops / 1e9, 1)}
 
 
@@ -142,6 +147,7 @@ def main():
     if args.what == "update":
         peak = matmul_gflops(args.repeats)
         rows = [bench_update(sm.make_config("paper"), args.repeats),
+                bench_update(sm.make_config("default", batch_size=256), args.repeats),
                 bench_update(sm.make_config("default"), args.repeats)]
         for row in rows:
             row["fraction_of_matmul_rate"] = round(row["gflops_fused"] / peak, 3)

@@ -77,10 +77,12 @@ plt.show()
 #
 # The right panel draws the evaluation trajectory at points of training, from dark (early) to bright
 # (late). In the paper, the trajectories move outward along the corridor before the first success. In this
-# implementation, so far, they do not: the learned policy drives straight toward $(10, 10)$ and stops in the
-# corner of cell $(7, 6)$, 51 cells from the goal — the critic's extrapolation of $\psi(s^*)$ points there
-# (notebook 3). Finding which faithful settings make the exploration emerge is an open question of this
-# project (see BENCHMARKS.md); the plots here are what a run shows today.
+# implementation they do too, but late: for its first million or more env steps the learned policy drives
+# straight toward $(10, 10)$ and stops in the corner of cell $(7, 6)$, 51 cells from the goal — the critic's
+# extrapolation of $\psi(s^*)$ points there (notebook 3) — so a run of this notebook's size shows only that
+# fixed point. In the default preset's full runs (BENCHMARKS.md, section 3) the policy let go of the corner
+# after 1-3.4M env steps, its episodes then went farther along the corridor in bursts, and some seeds
+# reached $s^*$; `sgcrl-mini train spiral` runs one (about 20 minutes on one core).
 #
 # ## Exercises
 # 1. Run with `entropy="off"` (α = 0, as released): how quickly does `train/policy_std` in
