@@ -6,8 +6,9 @@ A point maze is a 2-D point in continuous cell units, ``state = (row, col)``, mo
 Every maze here is *vectorised*: one :class:`PointMaze` steps ``num_envs`` independent points at once, each
 seeded through one ``np.random.Generator`` (no global RNG). The wall-sliding substeps are one jitted JAX
 function, :func:`slide`, so that the training loop can also run a whole episode of policy and maze inside one
-``lax.scan`` (``sgcrl_mini.rollout_maze``) with exactly the dynamics of :meth:`PointMaze.step`. The observation of the agent is the
-state alone; the goal is handed to the policy separately, and the critic never sees the commanded goal.
+``lax.scan`` (``sgcrl_mini.rollout_maze``) with exactly the dynamics of :meth:`PointMaze.step`. The
+observation of the agent is the state alone; the goal is handed to the policy separately, and the critic never
+sees the commanded goal.
 
 Facts this module implements (each has a test in ``tests/test_tasks.py``):
 
