@@ -5,8 +5,9 @@ python benchmarks/time_to_solve.py RUN_DIR [RUN_DIR ...]
 For each run: its size (env steps, episodes, updates, wall), the first successful training episode (with the
 env steps and wall time at which it happened), the first evaluation with success >= 0.9 (env steps, updates,
 wall), the cells visited and the closest approach to s*, when the cells visited first grew past the random
-warm-up's, where the wall time went, and the peak resident memory. Then the median and range over the runs
-of the wall time to each milestone, counting a run that never reached it as "not reached".
+warm-up's (env steps, wall), where the wall time went, and the peak resident memory. Then the median and range
+over the runs of the wall time to each milestone, counting a run that never reached it as "not reached" —
+the counts of BENCHMARKS.md's per-minute comparison of batch sizes come from these wall times.
 """
 
 import csv
@@ -36,7 +37,7 @@ def milestones(run_dir: Path) -> dict:
         (int(first["episode"]), int(first["env_steps"]), wall_at(int(first["env_steps"]))),
         "eval_0.9": None if solved is None else (solved["env_steps"], solved["updates"], solved["wall_s"]),
         "cells": (warm_up, last["train/cells_visited"]), "closest": last["train/closest_goal_distance_cells"],
-        "explored_from": None if grew is None else grew["env_steps"],
+        "explored_from": None if grew is None else (grew["env_steps"], grew["wall_s"]),
         "time_fractions": summary.get("time_fractions"), "peak_rss_mb": summary.get("peak_rss_mb"),
     }
 
@@ -54,6 +55,8 @@ def main(run_dirs: list[str]) -> None:
         print(json.dumps(m))
     print("wall time to the first successful episode:",
           spread([m["first_success"][2] for m in runs if m["first_success"]], len(runs)))
+    print("wall time to exploration past the warm-up's cells:",
+          spread([m["explored_from"][1] for m in runs if m["explored_from"]], len(runs)))
     print("wall time to eval success >= 0.9:", spread([m["eval_0.9"][2] for m in runs if m["eval_0.9"]], len(runs)))
 
 
