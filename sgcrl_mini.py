@@ -137,12 +137,13 @@ class Config:
 
 # `paper` is tab:hyperparameters exactly: one update of batch 256 per environment step. `default` changes only
 # engineering knobs (parallel envs, replay ratio, batch size, network width) and the entropy option, which make
-# the same algorithm cheaper on a CPU; BENCHMARKS.md records the measurements behind each. Batch 64 and 8M env
-# steps (about 20 minutes on one core): on the spiral, within 20 minutes four seeds of five explored and two
-# solved it, against three and one within 31 minutes (3M env steps) at batch 256 (section 3).
+# the same algorithm cheaper on a CPU; BENCHMARKS.md records the measurements behind each. Batch 32 and 8M env
+# steps (about 10 minutes on one core): on the spiral, seeds 0-4 reached evaluation success >= 0.9 in four of
+# five, in a median of 454 s, against two of five within 20 minutes at batch 64 and one within 31 minutes at
+# batch 256; batch 16 did worse again; over seeds 0-9 at batch 32, five of ten (section 3).
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
-    "default": {"num_envs": 16, "updates_per_env_step": 0.25, "hidden": (64, 64), "batch_size": 64,
+    "default": {"num_envs": 16, "updates_per_env_step": 0.25, "hidden": (64, 64), "batch_size": 32,
                 "entropy": "adaptive", "env_steps": 8_000_000},
 }
 

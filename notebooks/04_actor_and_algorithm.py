@@ -81,8 +81,8 @@ plt.show()
 # straight toward $(10, 10)$ and stops in the corner of cell $(7, 6)$, 51 cells from the goal — the critic's
 # extrapolation of $\psi(s^*)$ points there (notebook 3) — so a run of this notebook's size shows only that
 # fixed point. In the default preset's full runs (BENCHMARKS.md, section 3) the policy let go of the corner
-# after 1-3.4M env steps, its episodes then went farther along the corridor in bursts, and some seeds
-# reached $s^*$; `sgcrl-mini train spiral` runs one (about 20 minutes on one core).
+# after 0.9-2.7M env steps, its episodes then went farther along the corridor, and four seeds of five
+# reached $s^*$; `sgcrl-mini train spiral` runs one (about 10 minutes on one core).
 #
 # ## Exercises
 # 1. Run with `entropy="off"` (α = 0, as released): how quickly does `train/policy_std` in

@@ -33,7 +33,7 @@ def test_grid_of_two_axes_gives_the_four_runs_of_the_papers_ablation():
 
 
 def test_critic_ablation_runs_both_critics_at_batch_32_with_the_same_update_ratio():
-    base = sm.make_config("default")
+    base = sm.make_config("default", batch_size=256)
     variants = analysis.ablation_variants(base, {"critic": ["monolithic"]})
     assert [c.critic for c in variants.values()] == ["inner", "monolithic"]
     assert {c.batch_size for c in variants.values()} == {32}
