@@ -6,8 +6,9 @@ For each run: its size (env steps, episodes, updates, wall), the first successfu
 env steps and wall time at which it happened), the first evaluation with success >= 0.9 (env steps, updates,
 wall), the cells visited and the closest approach to s*, when the cells visited first grew past the random
 warm-up's (env steps, wall), where the wall time went, and the peak resident memory. Then the median and range
-over the runs of the wall time to each milestone, counting a run that never reached it as "not reached" —
-the counts of BENCHMARKS.md's per-minute comparison of batch sizes come from these wall times.
+over the runs of the wall time to each milestone (a run that never reached it counts as the slowest), and how
+many runs had reached each within 5, 10 and 20 minutes: the counts of BENCHMARKS.md's per-minute comparison
+of batch sizes.
 """
 
 import csv
@@ -43,21 +44,30 @@ def milestones(run_dir: Path) -> dict:
 
 
 def spread(values: list, count: int) -> str:
+    """Median and range of the wall times; a run that never got there counts as slower than every other."""
     if len(values) < count:
         reached = f"{len(values)} of {count} reached"
+        if 2 * len(values) > count:  # the median is still a reached value
+            ordered = sorted(values) + [float("inf")] * (count - len(values))
+            reached += f", median {statistics.median(ordered):,.0f} s"
         return reached if not values else f"{reached}; those: {', '.join(f'{v:,.0f}' for v in sorted(values))} s"
     return f"median {statistics.median(values):,.0f} s (range {min(values):,.0f}-{max(values):,.0f} s)"
+
+
+MILESTONES = {"explored": "explored_from", "had a success": "first_success", "reached eval >= 0.9": "eval_0.9"}
 
 
 def main(run_dirs: list[str]) -> None:
     runs = [milestones(Path(d)) for d in run_dirs]
     for m in runs:
         print(json.dumps(m))
-    print("wall time to the first successful episode:",
-          spread([m["first_success"][2] for m in runs if m["first_success"]], len(runs)))
-    print("wall time to exploration past the warm-up's cells:",
-          spread([m["explored_from"][1] for m in runs if m["explored_from"]], len(runs)))
-    print("wall time to eval success >= 0.9:", spread([m["eval_0.9"][2] for m in runs if m["eval_0.9"]], len(runs)))
+    wall = {name: [m[key][-1] for m in runs if m[key]] for name, key in MILESTONES.items()}
+    print("wall time to the first successful episode:", spread(wall["had a success"], len(runs)))
+    print("wall time to exploration past the warm-up's cells:", spread(wall["explored"], len(runs)))
+    print("wall time to eval success >= 0.9:", spread(wall["reached eval >= 0.9"], len(runs)))
+    for minutes in (5, 10, 20):  # the per-minute comparison of BENCHMARKS.md, section 3
+        counts = " / ".join(f"{sum(t <= 60 * minutes for t in times)}" for times in wall.values())
+        print(f"within {minutes} min of wall time, runs that {' / '.join(MILESTONES)}: {counts} of {len(runs)}")
 
 
 if __name__ == "__main__":
