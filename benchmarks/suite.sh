@@ -3,7 +3,7 @@
 #
 #     bash benchmarks/suite.sh [OUT_DIR]        # default OUT_DIR: runs/benchmarks
 #
-# Sections 1-2 take minutes; section 3's five default spiral runs take about 10-30 minutes each on one core;
+# Sections 1-2 take minutes; section 3's five default spiral runs take about 9-11 minutes each on one core;
 # section 6, the paper-settings anchor (1.2M env steps at one update per env step), takes hours. Every run
 # can be interrupted and the script started again: a run directory that exists is resumed, not replaced.
 # Everything runs pinned to one core with XLA single-threaded, as the figures in BENCHMARKS.md were measured.

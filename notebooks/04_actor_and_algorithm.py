@@ -77,11 +77,11 @@ plt.show()
 #
 # The right panel draws the evaluation trajectory at points of training, from dark (early) to bright
 # (late). In the paper, the trajectories move outward along the corridor before the first success. In this
-# implementation they do too, but late: for its first million or more env steps the learned policy drives
+# implementation they do too, but late: usually for its first million or so env steps the learned policy drives
 # straight toward $(10, 10)$ and stops in the corner of cell $(7, 6)$, 51 cells from the goal — the critic's
 # extrapolation of $\psi(s^*)$ points there (notebook 3) — so a run of this notebook's size shows only that
 # fixed point. In the default preset's full runs (BENCHMARKS.md, section 3) the policy let go of the corner
-# after 0.9-2.7M env steps, its episodes then went farther along the corridor, and four seeds of five
+# in nine seeds of ten, by 2.7M env steps; its episodes then went farther along the corridor, and half the seeds
 # reached $s^*$; `sgcrl-mini train spiral` runs one (about 10 minutes on one core).
 #
 # ## Exercises
