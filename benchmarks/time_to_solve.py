@@ -61,6 +61,7 @@ def main(run_dirs: list[str]) -> None:
     runs = [milestones(Path(d)) for d in run_dirs]
     for m in runs:
         print(json.dumps(m))
+    # every milestone is a tuple ending with its wall time, or None for a run that never reached it
     wall = {name: [m[key][-1] for m in runs if m[key]] for name, key in MILESTONES.items()}
     print("wall time to the first successful episode:", spread(wall["had a success"], len(runs)))
     print("wall time to exploration past the warm-up's cells:", spread(wall["explored"], len(runs)))
