@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import signal
 import sys
+import time
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
 
@@ -64,9 +67,10 @@ def list_tasks() -> None:
         console.print(f"[bold]{task.name}[/]: {task.description}")
 
 
-def default_run_dir(task: str, preset: str, explore: str, seed: int) -> Path:
-    """``runs/TASK-PRESET[-multi]-seedN``, or the first ``-2``, ``-3``, ... that does not exist yet."""
-    stem = f"{task}-{preset}" + ("" if explore == "single" else f"-{explore}") + f"-seed{seed}"
+def default_run_dir(task: str, preset: str, explore: str, seeds: str) -> Path:
+    """``runs/TASK-PRESET[-multi]-seedN`` (or ``-seedsA-B`` for a group), or the first ``-2``, ``-3``, ... that
+    does not exist yet."""
+    stem = f"{task}-{preset}" + ("" if explore == "single" else f"-{explore}") + f"-{seeds}"
     candidate, n = Path("runs") / stem, 2
     while candidate.exists():
         candidate, n = Path("runs") / f"{stem}-{n}", n + 1
@@ -85,12 +89,36 @@ def parse_hidden(text: Optional[str]) -> Optional[tuple[int, ...]]:
     return sizes
 
 
+def parse_seed_list(text: str) -> list[int]:
+    import launch
+
+    try:
+        return launch.parse_seeds(text)
+    except ValueError as error:
+        fail(str(error))
+
+
+def check_parallel(jobs: Optional[int], backend: str) -> int:
+    """The number of worker processes (default: one per core) and a known backend."""
+    if backend not in ("local", "ray"):
+        fail(f"--backend must be one of local, ray; got {backend!r}")
+    if jobs is not None and jobs < 1:
+        fail(f"--jobs must be a positive integer; got {jobs}")
+    return jobs or os.cpu_count() or 1
+
+
 @app.command()
 def train(
     task: str = typer.Argument(..., help=f"Task to train on: {', '.join(tasks.TASKS)}."),
     preset: Optional[str] = typer.Option(None, help="'default' (fast on a CPU) or 'paper' (the paper's settings "
                                                     "exactly). [default: default]"),
     seed: Optional[int] = typer.Option(None, min=0, help="Seed of everything. [default: 0]"),
+    seeds: Optional[str] = typer.Option(None, help="Train several seeds together, e.g. 0-9 or 3,5,8: each "
+                                                   "writes OUT/seedN."),
+    group_size: Optional[int] = typer.Option(None, min=1, help="Seeds batched into one program (point mazes). "
+                                                               "[5 on a CPU, all on a GPU]"),
+    jobs: Optional[int] = typer.Option(None, min=1, help="Worker processes for the groups. [number of cores]"),
+    backend: str = typer.Option("local", help="Where groups run: 'local' processes or 'ray' tasks."),
     steps: Optional[int] = typer.Option(None, min=1, help="Environment steps to train for. [preset's]"),
     explore: Optional[str] = typer.Option(None, help="'single' = command s* every episode (SGCRL); 'multi' = "
                                                      "sampled goals. [default: single]"),
@@ -122,6 +150,14 @@ def train(
     """Train SGCRL on TASK and write a run directory (config, metrics, episodes, checkpoint, summary).
 
     Ctrl-C stops at the end of the current round of episodes, writes a checkpoint and says how to resume."""
+    import launch
+    import rundir
+
+    workers = check_parallel(jobs, backend)
+    if seed is not None and seeds is not None:
+        fail("--seed and --seeds exclude each other: --seeds 0-9 trains seeds 0 to 9, --seed 3 one seed")
+    seed_list = parse_seed_list(seeds) if seeds is not None else None
+    launch.single_threaded_xla()
     import sgcrl_mini
 
     options = dict(task=task, seed=seed, env_steps=steps, explore=explore, actor_goals=actor_goals,
@@ -133,29 +169,213 @@ def train(
     if resume and force:
         fail("--resume and --force exclude each other: --resume continues a run, --force overwrites it")
     try:
-        if resume:
+        if resume and out is not None and (out / "group.json").exists():
+            if seed_list is not None or group_size is not None:
+                raise ValueError("--resume keeps the group's seeds and groups; drop --seeds and --group-size")
+            plan, config = resumed_group(sgcrl_mini, out, preset, options)
+            run_dir = out
+        elif resume:
             run_dir, config = resumed_config(sgcrl_mini, out, preset, options)
         else:
             config = sgcrl_mini.make_config(preset or "default", **options)
-            run_dir = out if out is not None else default_run_dir(task, preset or "default", config.explore,
-                                                                  config.seed)
-            sgcrl_mini.prepare_run_dir(run_dir, force=force)
+            label = f"seed{config.seed}" if seed_list is None else f"seeds{launch.seeds_label(seed_list)}"
+            run_dir = out if out is not None else default_run_dir(task, preset or "default", config.explore, label)
+            rundir.prepare_run_dir(run_dir, force=force)
+            if seed_list is not None:
+                size = group_size or launch.default_group_size()
+                if not isinstance(tasks.get_task(task), tasks.MazeTask):
+                    size = 1  # MuJoCo simulators step from Python: a Sawyer group is one seed per process
+                plan = {"seeds": seed_list, "groups": launch.plan_groups(seed_list, size),
+                        "config": config.to_json()}
+                rundir.write_json_atomic(run_dir / "group.json", plan)
     except (ValueError, FileExistsError) as error:
         fail(str(error))
 
-    summary = execute(sgcrl_mini, config, run_dir, resume)
-    if not summary["finished"]:
-        console.print(f"stopped at {summary['env_steps']:,} env steps; a checkpoint is saved. Resume with:\n"
-                      f"  sgcrl-mini train {task} --out {run_dir} --resume")
+    if seed_list is None and not (run_dir / "group.json").exists():
+        summary = execute(sgcrl_mini, config, run_dir, resume)
+        summaries = [summary]
+    else:
+        summaries = execute_plan(sgcrl_mini, plan, config, run_dir, workers, backend)
+    if not all(s is not None and s["finished"] for s in summaries):
+        console.print(f"stopped before the end of the budget; checkpoints are saved. Resume with:\n"
+                      f"  sgcrl-mini train {config.task} --out {run_dir} --resume")
         raise typer.Exit(130)
 
 
+def resumed_group(sgcrl_mini, out: Path, preset: Optional[str], options: dict):
+    """The plan and shared config of the group in ``out``, with a new step budget if ``--steps`` was given."""
+    import rundir
+
+    if preset is not None:
+        raise ValueError("--preset cannot be combined with --resume: the run keeps its saved config")
+    plan = rundir.read_json(out / "group.json")
+    saved = sgcrl_mini.Config.from_json(plan["config"])
+    given = {name: value for name, value in options.items()
+             if value is not None and name not in ("env_steps", "seed")}
+    differ = [name for name, value in given.items() if getattr(saved, name) != value]
+    if differ:
+        raise ValueError(f"--resume keeps the run's config, but {', '.join(differ)} differ from it")
+    steps = options["env_steps"]
+    config = dataclasses.replace(saved, env_steps=steps) if steps else saved
+    if config != saved:
+        rundir.write_json_atomic(out / "group.json", {**plan, "config": config.to_json()})
+    return plan, config
+
+
+def execute_plan(sgcrl_mini, plan: dict, config, out: Path, workers: int, backend: str,
+                 label: str = "") -> list[Optional[dict]]:
+    """Train every group of ``plan`` (seeds of ``config``) under ``out/seedN``: in this process when one job is
+    left and the backend is local, else on ``workers`` processes or Ray tasks. Returns the seeds' summaries
+    (None for a seed that has none yet)."""
+    import launch
+    import rundir
+
+    dir_of = lambda seed: (out / f"seed{seed}").resolve()  # noqa: E731
+    config_of = lambda seed: dataclasses.replace(config, seed=seed).to_json()  # noqa: E731
+    try:
+        jobs = launch.jobs_for(plan["groups"], config_of, dir_of)
+    except (ValueError, FileExistsError) as error:
+        fail(str(error))
+    done = len(plan["seeds"]) - sum(len(job.configs) for job in jobs)
+    where = (f"{len(jobs)} group(s) of at most {max(map(len, plan['groups']))} seeds on "
+             f"{min(workers, len(jobs)) if backend == 'local' else workers} {backend} worker(s)")
+    console.print(f"[bold]sgcrl-mini[/] {label}[cyan]{config.task}[/], seeds {launch.seeds_label(plan['seeds'])}: "
+                  f"{where}" + (f", {done} finished already" if done else "") + f" -> {out}")
+    display = Display(config.env_steps, plan["seeds"])
+    stop = {"requested": False}
+    try:
+        with stop_on_ctrl_c(display, stop), display.live():
+            if backend == "local" and len(jobs) <= 1:
+                for job in jobs:
+                    launch.run_job(job, on_progress=display.update, should_stop=lambda: stop["requested"])
+            else:
+                def watch():
+                    display.update([progress_of_dir(dir_of(seed), seed) for seed in plan["seeds"]])
+
+                launch.run_jobs(jobs, workers, backend, watch, stopping=lambda: stop["requested"])
+    except ValueError as error:
+        fail(str(error))
+    except sgcrl_mini.NonFiniteLoss as error:
+        print(f"error: {error}", file=sys.stderr)
+        raise typer.Exit(1)
+    summaries = []
+    for seed in plan["seeds"]:
+        path = dir_of(seed) / "summary.json"
+        summaries.append(rundir.read_json(path) if path.exists() else None)
+    print_group_summary(summaries, out)
+    return summaries
+
+
+def progress_of_dir(run_dir: Path, seed: int) -> Optional[dict]:
+    """What the display shows of a run that another process is writing: its newest metrics row."""
+    import rundir
+
+    row = rundir.last_row(run_dir)
+    if row is None:
+        return None
+    return {"seed": seed, "env_steps": row["env_steps"], "episodes": row["episodes"],
+            "eval_success": row.get("eval/success"), "cells_visited": row.get("train/cells_visited"),
+            "closest": row.get("train/closest_goal_distance_cells"),
+            "first_success_episode": row.get("train/first_success_episode"),
+            "accuracy": row.get("train/categorical_accuracy"), "wall_s": row.get("wall_s")}
+
+
+def progress_of_loop(p) -> dict:
+    return {"seed": p.seed, "env_steps": p.env_steps, "episodes": p.episodes, "eval_success": p.eval_success,
+            "cells_visited": p.cells_visited, "closest": p.closest_goal_distance_cells,
+            "first_success_episode": p.first_success_episode, "accuracy": p.metrics.get("categorical_accuracy"),
+            "wall_s": p.wall_s}
+
+
+class Display:
+    """The live view of one or many seeds: a bar of env steps with the time remaining, and a row per seed with
+    the evaluation success on s*, cells visited, the closest approach to s* (maze cells) and the first
+    successful episode. Without a terminal (a pipe, nohup, a cluster job), one plain line every 10 seconds."""
+
+    plain_every_s = 10.0
+
+    def __init__(self, env_steps: int, seeds: list[int]):
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+        from rich.progress import TimeRemainingColumn
+
+        self.seeds, self.rows, self.note = seeds, {}, ""
+        self.bar = Progress(TextColumn("env steps per seed"), BarColumn(), MofNCompleteColumn(),
+                            TimeElapsedColumn(), TextColumn("remaining"), TimeRemainingColumn(), console=console)
+        self.task = self.bar.add_task("train", total=env_steps)
+        self.last_plain = 0.0
+
+    def live(self):
+        import contextlib
+
+        from rich.live import Live
+
+        if not console.is_terminal:
+            return contextlib.nullcontext()
+        return Live(self, console=console, refresh_per_second=4)
+
+    def update(self, rows: list) -> None:
+        for row in rows:
+            if row is not None:
+                row = row if isinstance(row, dict) else progress_of_loop(row)
+                self.rows[row["seed"]] = row
+        if self.rows:
+            self.bar.update(self.task, completed=min(r["env_steps"] for r in self.rows.values()))
+        if not console.is_terminal and time.monotonic() - self.last_plain >= self.plain_every_s:
+            self.last_plain = time.monotonic()
+            print(self.plain_line(), flush=True)
+
+    def plain_line(self) -> str:
+        parts = [f"seed {r['seed']}: {r['env_steps']:,} env steps, eval {fmt(r['eval_success'])}, "
+                 f"{r['cells_visited']} cells, closest {fmt(r['closest'])}" for r in self.rows.values()]
+        return " | ".join(parts) if parts else "starting"
+
+    def __rich__(self):
+        from rich.console import Group
+        from rich.text import Text
+
+        table = Table(box=None, pad_edge=False)
+        for column in ("seed", "env steps", "eval success", "cells visited", "closest to s*", "first success",
+                       "critic accuracy"):
+            table.add_column(column, justify="right")
+        for seed in self.seeds:
+            r = self.rows.get(seed)
+            if r is None:
+                table.add_row(str(seed), "warm-up" if len(self.seeds) == 1 else "waiting", "-", "-", "-", "-", "-")
+                continue
+            first = r["first_success_episode"]
+            table.add_row(str(seed), f"{r['env_steps']:,}", fmt(r["eval_success"]), str(r["cells_visited"]),
+                          fmt(r["closest"]), f"{first:,}" if first is not None else "-", fmt(r["accuracy"]))
+        return Group(self.bar, table, Text(self.note)) if self.note else Group(self.bar, table)
+
+
+@contextmanager
+def stop_on_ctrl_c(display: Display, stop: dict):
+    """The first Ctrl-C asks training to stop at the end of its round (and checkpoint); a second one
+    interrupts at once."""
+    def request_stop(signum, frame) -> None:
+        if stop["requested"]:
+            raise KeyboardInterrupt
+        stop["requested"] = True
+        display.note = "stopping at the end of this round of episodes (Ctrl-C again to abort at once)"
+
+    previous = signal.signal(signal.SIGINT, request_stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def execute(sgcrl_mini, config, run_dir: Path, resume: bool) -> dict:
-    """Run one training under the live display, print its summary, and turn its failures into exit codes."""
+    """Run one training in this process under the live display, print its summary, and turn its failures into
+    exit codes."""
     verb = "resuming" if resume else "training"
     console.print(f"[bold]sgcrl-mini[/] {verb} [cyan]{config.task}[/] (seed {config.seed}) -> {run_dir}")
+    display = Display(config.env_steps, [config.seed])
+    stop = {"requested": False}
     try:
-        summary = run_with_progress(sgcrl_mini, config, run_dir, resume)
+        with stop_on_ctrl_c(display, stop), display.live():
+            summary = sgcrl_mini.train(config, run_dir, on_progress=display.update, resume=resume,
+                                       should_stop=lambda: stop["requested"])
     except ValueError as error:  # a damaged checkpoint or one from another config, found before any write
         fail(str(error))
     except sgcrl_mini.NonFiniteLoss as error:
@@ -186,55 +406,32 @@ def resumed_config(sgcrl_mini, out: Optional[Path], preset: Optional[str], optio
     return out, dataclasses.replace(saved, env_steps=steps) if steps else saved
 
 
-def run_with_progress(sgcrl_mini, config, run_dir: Path, resume: bool) -> dict:
-    """Train under a live display: a progress bar of env steps and a line of learning statistics. The first
-    Ctrl-C asks the loop to stop at the end of the round; a second one interrupts at once."""
-    from rich.console import Group
-    from rich.live import Live
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-    from rich.text import Text
-
-    progress = Progress(TextColumn("env steps"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                        console=console)
-    bar = progress.add_task("train", total=config.env_steps)
-    stats = Text("warm-up: uniform random actions" if not resume else "loading the checkpoint")
-
-    def show(p) -> None:
-        m = p.metrics
-        first = p.first_success_episode if p.first_success_episode is not None else "-"
-        stats.plain = (f"episodes {p.episodes:,} | eval success {fmt(p.eval_success)} | first success episode "
-                       f"{first} | critic loss {fmt(m.get('critic_loss'))} | accuracy "
-                       f"{fmt(m.get('categorical_accuracy'))} | {p.env_steps_per_s:,.0f} env steps/s | "
-                       f"{p.updates_per_s:,.0f} updates/s")
-        progress.update(bar, completed=p.env_steps)
-
-    stop = {"requested": False}
-
-    def request_stop(signum, frame) -> None:
-        if stop["requested"]:
-            raise KeyboardInterrupt
-        stop["requested"] = True
-        stats.plain = "stopping at the end of this round of episodes (Ctrl-C again to abort at once)"
-
-    previous = signal.signal(signal.SIGINT, request_stop)
-    try:
-        with Live(Group(progress, stats), console=console, refresh_per_second=4):
-            return sgcrl_mini.train(config, run_dir, on_progress=show, resume=resume,
-                                    should_stop=lambda: stop["requested"])
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
 def fmt(value: Optional[float]) -> str:
     return "-" if value is None else f"{value:.3g}"
 
 
+SUMMARY_KEYS = ("task", "seed", "env_steps", "episodes", "updates", "wall_s", "first_success_episode",
+                "final_eval_success", "best_eval_success", "cells_visited", "closest_goal_distance_cells")
+
+
 def print_summary(summary: dict, run_dir: Path) -> None:
-    table = Table(title=f"summary ({run_dir / 'summary.json'})", show_header=False)
-    for key in ("task", "seed", "env_steps", "episodes", "updates", "wall_s", "first_success_episode",
-                "final_eval_success", "best_eval_success", "cells_visited", "closest_goal_distance_cells"):
+    table = Table(title=f"\nsummary ({run_dir / 'summary.json'})", show_header=False)
+    for key in SUMMARY_KEYS:
         table.add_row(key, str(summary.get(key)))
     console.print(table)
+
+
+def print_group_summary(summaries: list[Optional[dict]], out: Path) -> None:
+    table = Table(title=f"\nsummaries ({out}/seedN/summary.json)")
+    keys = SUMMARY_KEYS[1:]
+    for key in keys:
+        table.add_column(key.replace("_", " "), justify="right")
+    for summary in summaries:
+        if summary is not None:
+            table.add_row(*(str(summary.get(key)) for key in keys))
+    console.print(table)
+    solved = [s for s in summaries if s is not None and (s["final_eval_success"] or 0) >= 0.9]
+    console.print(f"final evaluation success >= 0.9 in {len(solved)} of {len(summaries)} seeds")
 
 
 @app.command()
@@ -247,11 +444,15 @@ def ablate(
     grid: Optional[str] = typer.Option(None, help="Comma-separated axes to cross with both their values, e.g. "
                                                   "explore,actor-goals (the paper's 2x2 grid)."),
     task: str = typer.Option("spiral", help=f"Task: {', '.join(tasks.TASKS)}."),
-    seeds: int = typer.Option(5, min=1, help="Seeds per variant: 0, 1, ..., N-1."),
+    seeds: str = typer.Option("0-4", help="Seeds of every variant, e.g. 0-9 or 3,5,8."),
     steps: Optional[int] = typer.Option(None, min=1, help="Environment steps per run. [preset's]"),
     batch_size: Optional[int] = typer.Option(None, min=1, help="Batch size of every run (the critic ablation "
                                                               "keeps 32). [preset's]"),
     preset: str = typer.Option("default", help="Preset of every run: default or paper."),
+    group_size: Optional[int] = typer.Option(None, min=1, help="Seeds batched into one program. "
+                                                               "[5 on a CPU, all on a GPU]"),
+    jobs: Optional[int] = typer.Option(None, min=1, help="Worker processes for the groups. [number of cores]"),
+    backend: str = typer.Option("local", help="Where groups run: 'local' processes or 'ray' tasks."),
     out: Optional[Path] = typer.Option(None, help="Ablation directory. [ablations/NAME]"),
     force: bool = typer.Option(False, "--force", help="Overwrite the ablation directory if it exists."),
     resume: bool = typer.Option(False, "--resume", help="Continue an ablation: finished runs are kept, "
@@ -260,6 +461,12 @@ def ablate(
     """Train the SGCRL default and the named variant(s) on the same task, seeds and budget, then print a table
     (mean ± standard error over seeds) and write results.json and comparison.png."""
     import analysis
+    import launch
+    import rundir
+
+    workers = check_parallel(jobs, backend)
+    seed_list = parse_seed_list(seeds)
+    launch.single_threaded_xla()
     import sgcrl_mini
 
     varied = {axis: [value] for axis, value in (("critic", critic), ("explore", explore),
@@ -276,12 +483,16 @@ def ablate(
     try:
         base = sgcrl_mini.make_config(preset, task=task, env_steps=steps, batch_size=batch_size)
         variants = analysis.ablation_variants(base, varied)
+        size = group_size or launch.default_group_size()
+        if not isinstance(tasks.get_task(task), tasks.MazeTask):
+            size = 1
+        groups = launch.plan_groups(seed_list, size)
     except ValueError as error:
         fail(str(error))
     name = "-".join(f"{axis}" for axis in varied) + f"-{task}"
     out = out if out is not None else Path("ablations") / name
-    plan = json.loads(json.dumps({"task": task, "preset": preset, "seeds": list(range(seeds)), "varied": varied,
-                                  "variants": {v: c.to_json() for v, c in variants.items()}}))
+    plan = json.loads(json.dumps({"task": task, "preset": preset, "seeds": seed_list, "groups": groups,
+                                  "varied": varied, "variants": {v: c.to_json() for v, c in variants.items()}}))
     if out.exists() and any(out.iterdir()):
         if not (force or resume):
             fail(f"ablation directory {out} already exists; pass --resume to continue it, --force to overwrite "
@@ -293,31 +504,50 @@ def ablate(
 
             shutil.rmtree(out)
     out.mkdir(parents=True, exist_ok=True)
-    sgcrl_mini.write_json_atomic(out / "ablation.json", plan)
+    rundir.write_json_atomic(out / "ablation.json", plan)
 
-    runs: dict[str, list[dict]] = {}
-    jobs = [(variant, dataclasses.replace(config, seed=seed)) for variant, config in variants.items()
-            for seed in range(seeds)]
-    for index, (variant, config) in enumerate(jobs, 1):
-        run_dir = out / variant / f"seed{config.seed}"
-        console.rule(f"run {index}/{len(jobs)}: {variant}, seed {config.seed}")
-        summary_path = run_dir / "summary.json"
-        if summary_path.exists() and json.loads(summary_path.read_text())["finished"]:
-            console.print(f"finished already: {run_dir}")
-        else:
-            was_started = (run_dir / "checkpoint.npz").exists()
-            if not was_started:
-                sgcrl_mini.prepare_run_dir(run_dir, force=True)
-            summary = execute(sgcrl_mini, config, run_dir, resume=was_started)
-            if not summary["finished"]:
-                console.print(f"stopped; continue with: sgcrl-mini ablate ... --out {out} --resume")
-                raise typer.Exit(130)
-        runs.setdefault(variant, []).append(analysis.read_run(run_dir))
+    labelled = []  # (variant, job)
+    for variant, config in variants.items():
+        (out / variant).mkdir(exist_ok=True)
+        labelled += [(variant, job) for job in launch.jobs_for(
+            groups, lambda s, c=config: dataclasses.replace(c, seed=s).to_json(),
+            lambda s, v=variant: (out / v / f"seed{s}").resolve())]
+    jobs_ = [job for _, job in labelled]
+    done = len(variants) * len(seed_list) - sum(len(job.configs) for job in jobs_)
+    console.print(f"[bold]sgcrl-mini ablate[/] {len(variants)} variants x {len(seed_list)} seeds: {len(jobs_)} "
+                  f"group(s) to train on {min(workers, max(len(jobs_), 1))} {backend} worker(s), {done} run(s) "
+                  f"finished already -> {out}")
+    display = Display(base.env_steps, [f"{v} {s}" for v in variants for s in seed_list])
 
+    def watch():
+        display.update([{**row, "seed": f"{v} {s}"} for v in variants for s in seed_list
+                        if (row := progress_of_dir(out / v / f"seed{s}", s)) is not None])
+
+    stop = {"requested": False}
+    try:
+        with stop_on_ctrl_c(display, stop), display.live():
+            if backend == "local" and workers == 1:
+                for variant, job in labelled:
+                    if not stop["requested"]:
+                        launch.run_job(job, should_stop=lambda: stop["requested"], on_progress=lambda rows, v=variant:
+                                       display.update([{**progress_of_loop(p), "seed": f"{v} {p.seed}"} for p in rows]))
+            else:
+                launch.run_jobs(jobs_, workers, backend, watch, stopping=lambda: stop["requested"])
+    except sgcrl_mini.NonFiniteLoss as error:
+        print(f"error: {error}", file=sys.stderr)
+        raise typer.Exit(1)
+    unfinished = [f"{v}/seed{s}" for v in variants for s in seed_list
+                  if launch.seed_status(out / v / f"seed{s}") != ("done",)]
+    if unfinished:
+        console.print(f"stopped with {len(unfinished)} run(s) unfinished; continue with: "
+                      f"sgcrl-mini ablate ... --out {out} --resume")
+        raise typer.Exit(130)
+
+    runs = {variant: [analysis.read_run(out / variant / f"seed{s}") for s in seed_list] for variant in variants}
     results = analysis.summarize(runs)
-    sgcrl_mini.write_json_atomic(out / "results.json", {"plan": plan, "results": results})
+    rundir.write_json_atomic(out / "results.json", {"plan": plan, "results": results})
     analysis.plot_comparison(runs, out / "comparison.png", title=f"{task}: {name}")
-    print_results(results, title=f"{task}, {seeds} seeds, {base.env_steps:,} env steps per run")
+    print_results(results, title=f"{task}, {len(seed_list)} seeds, {base.env_steps:,} env steps per run")
     console.print(f"wrote {out / 'results.json'} and {out / 'comparison.png'}")
 
 

@@ -17,14 +17,9 @@ and the actor from those and from other rows' future states.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import json
 import math
-import os
-import sys
 import time
-import zipfile
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -35,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+import rundir
 import tasks
 
 # ==============================================================================================================
@@ -479,6 +475,13 @@ policy_greedy = jax.jit(greedy_action)
 # ==============================================================================================================
 # 7. Algorithm 1: collect with the single goal s*, update, evaluate
 
+# ==============================================================================================================
+# 7. Algorithm 1: collect with the single goal s*, update, evaluate
+#
+# Training runs a *group* of seeds of one config at once: the train states, optimiser states, buffers and JAX
+# keys carry a leading seed axis, and collection, updates and evaluation each run as one batched call over the
+# group (``jax.vmap``). A single run is a group of one, through the same code.
+
 
 class Episodes(NamedTuple):
     observations: np.ndarray  # (N, T + 1, obs_dim)
@@ -492,7 +495,7 @@ class Episodes(NamedTuple):
 def collect_episodes(envs: tasks.Envs, act: Callable[[np.ndarray, np.ndarray, int], np.ndarray],
                      multi_goal: bool, perturb: tuple[int, np.ndarray] | None = None,
                      frames: list | None = None) -> Episodes:
-    """Run one episode in each env; ``act(states, goals, t)`` gives the actions.
+    """Run one episode in each env, stepping from Python; ``act(states, goals, t)`` gives the actions.
 
     This is the line of Alg. 1 that makes SGCRL: unless ``multi_goal``, every env is commanded with s*.
     ``perturb = (t, deltas)`` moves each env's object by ``deltas[i]`` just before step t; ``frames`` collects
@@ -519,118 +522,172 @@ def collect_episodes(envs: tasks.Envs, act: Callable[[np.ndarray, np.ndarray, in
                     min_distance)
 
 
-def evaluate(policy_params: Params, task: tasks.Task, envs: tasks.Envs, **rollout) -> tuple[dict, np.ndarray]:
-    """Success of the deterministic policy tanh(mean), commanded with s* (SPEC §6.1, §8 item 11); ``rollout``
-    goes to ``collect_episodes``. Returns the metrics and the states of the first episode, (T + 1, obs_dim)."""
-    episodes = collect_episodes(envs, lambda s, g, t: policy_greedy(policy_params, s, g), multi_goal=False,
-                                **rollout)
+def lagged_actions(policies: list[Params], keys: jax.Array, states: np.ndarray, goals: np.ndarray,
+                   t: int) -> np.ndarray:
+    """Sampled actions at step t, env i acting with ``policies[i % len(policies)]`` and the key
+    ``fold_in(keys[t], i % len(policies))``. (N, action_dim)."""
+    groups = [np.arange(lag, len(states), len(policies)) for lag in range(len(policies))]
+    sampled = [np.asarray(policy_sample(params, states[group], goals[group], jax.random.fold_in(keys[t], lag)))
+               for lag, (params, group) in enumerate(zip(policies, groups))]
+    actions = np.empty((len(states), sampled[0].shape[1]))
+    for group, group_actions in zip(groups, sampled):
+        actions[group] = group_actions
+    return actions
+
+
+def lagged_sample(policies: tuple[Params, ...], goals: jax.Array, states: jax.Array, key: jax.Array) -> jax.Array:
+    """:func:`lagged_actions` in JAX, for one step inside a scan: env i samples from ``policies[i % n]``."""
+    num_envs = states.shape[0]
+    actions = jnp.zeros_like(states)
+    for lag, params in enumerate(policies):
+        group = np.arange(lag, num_envs, len(policies))
+        sampled, _ = sample_action(params, states[group], goals[group], jax.random.fold_in(key, lag))
+        actions = actions.at[group].set(sampled)
+    return actions
+
+
+def scan_maze(act: Callable, walls: jax.Array, start: jax.Array, noise: jax.Array, inputs: Any) -> tuple:
+    """T steps of ``a_t = act(states, inputs[t])`` then ``tasks.slide`` with ``clip(a_t + noise[t])`` under
+    ``lax.scan``: the dynamics of ``PointMaze.step`` with its noise (T, N, 2) drawn beforehand. Returns the
+    post-step states and the actions, both (T, N, 2)."""
+
+    def step(states, x):
+        step_input, step_noise = x
+        actions = act(states, step_input)
+        next_states = tasks.slide(walls, states, jnp.clip(actions + step_noise, -1.0, 1.0))
+        return next_states, (next_states, actions)
+
+    _, (states, actions) = jax.lax.scan(step, start, (inputs, noise))
+    return states, actions
+
+
+# One call each for a whole group's round of maze episodes; every argument but ``walls`` has a leading seed axis.
+@jax.jit
+def rollout_sampled(policies: tuple[Params, ...], walls, start, goals, keys, noise):
+    """Training episodes: env i samples from ``policies[i % n]`` with the step-t key ``fold_in(keys[t], i % n)``."""
+    return jax.vmap(lambda p, s, g, k, n: scan_maze(partial(lagged_sample, p, g), walls, s, n, k))(
+        policies, start, goals, keys, noise)
+
+
+@jax.jit
+def rollout_greedy(params: Params, walls, start, goals, noise):
+    """Evaluation episodes: the deterministic action tanh(mean) on the commanded goal."""
+    return jax.vmap(lambda p, s, g, n: scan_maze(lambda x, _: greedy_action(p, x, g), walls, s, n,
+                                                 jnp.zeros(n.shape[0])))(params, start, goals, noise)
+
+
+@jax.jit
+def rollout_given(actions, walls, start, noise):
+    """Warm-up episodes: actions drawn beforehand (uniform random), (T, N, action_dim) per seed."""
+    return jax.vmap(lambda a, s, n: scan_maze(lambda _, x: x, walls, s, n, a))(actions, start, noise)
+
+
+def maze_episodes(envs: tasks.PointMaze, start: np.ndarray, goals: np.ndarray, states, actions) -> Episodes:
+    """The :class:`Episodes` of one seed's round from its scanned states and actions, (T, N, 2) each, with the
+    success rules of :func:`collect_episodes`; leaves ``envs`` in the final states."""
+    states, actions = np.asarray(states, np.float64), np.asarray(actions, np.float64)
+    envs.states = states[-1].copy()
+    observations = np.concatenate([start[:, None], states.transpose(1, 0, 2)], axis=1)
+    distance = np.linalg.norm(goals[:, None] - observations, axis=-1)  # (N, T + 1)
+    single_goal_distance = np.linalg.norm(envs.single_goals[:, None] - observations, axis=-1)
+    radius = envs.task.success_radius
+    return Episodes(observations, actions.transpose(1, 0, 2), goals, (distance[:, 1:] < radius).any(1),
+                    (single_goal_distance[:, 1:] < radius).any(1), distance.min(1))
+
+
+def seed_slice(tree: Any, g: int) -> Any:
+    """Seed g's part of a grouped pytree (every leaf has a leading seed axis)."""
+    return jax.tree.map(lambda x: x[g], tree)
+
+
+def stack_seeds(trees: list[Any]) -> Any:
+    """The grouped pytree of per-seed pytrees: a leading seed axis on every leaf."""
+    return jax.tree.map(lambda *leaves: jnp.stack(leaves), *trees)
+
+
+def shard_seeds(tree: Any) -> Any:
+    """Spread the seed axis over the local devices (several GPUs, say) when there are several and they divide
+    the group; on one device, the tree as it is. Every jitted call of the loop then runs sharded."""
+    devices = jax.local_devices()
+    num_seeds = jax.tree.leaves(tree)[0].shape[0]
+    if len(devices) == 1 or num_seeds % len(devices):
+        return tree
+    mesh = jax.sharding.Mesh(np.array(devices), ("seed",))
+    return jax.device_put(tree, jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("seed")))
+
+
+def collect_round(envs: list[tasks.Envs], mode: str, multi_goal: bool, policies: tuple[Params, ...] = (),
+                  keys: jax.Array | None = None, action_rngs: list[np.random.Generator] | None = None
+                  ) -> list[Episodes]:
+    """One round of episodes for every seed of a group: one episode in each of a seed's envs, commanded with
+    s* unless ``multi_goal`` (Alg. 1, line 3). ``envs[g]`` are seed g's environments.
+
+    ``mode``: 'warmup' (uniform random actions from ``action_rngs[g]``), 'sample' (env i of seed g samples
+    from ``policies[i % n][g]`` with the step-t key ``fold_in(split(keys[g], T)[t], i % n)``) or 'greedy'
+    (``policies[0]``'s tanh(mean), for evaluation). A point maze runs the whole round of the whole group in one
+    jitted call; a simulator (the Sawyer tasks) steps from Python, seed after seed. Both give the same
+    episodes, as a test checks."""
+    task = envs[0].task
+    T, A = task.episode_length, task.action_dim
+    if mode == "sample":
+        step_keys = jax.vmap(lambda k: jax.random.split(k, T))(keys)  # (G, T)
+    if not isinstance(envs[0], tasks.PointMaze):
+        def act(g: int) -> Callable:
+            if mode == "warmup":
+                return lambda s, goal, t: action_rngs[g].uniform(-1.0, 1.0, size=(len(s), A))
+            own = [seed_slice(p, g) for p in policies]
+            if mode == "greedy":
+                return lambda s, goal, t: np.asarray(policy_greedy(own[0], s, goal))
+            return partial(lagged_actions, own, step_keys[g])
+        return [collect_episodes(seed_envs, act(g), multi_goal) for g, seed_envs in enumerate(envs)]
+
+    resets = [seed_envs.reset(multi_goal=multi_goal) for seed_envs in envs]
+    start = np.stack([s for s, _ in resets]).astype(np.float32)
+    goals = np.stack([g for _, g in resets]).astype(np.float32)
+    if mode == "warmup":  # the same numbers, in the same order, as T draws of one step's actions
+        actions = np.stack([rng.uniform(-1.0, 1.0, size=(T, e.num_envs, A)) for rng, e in zip(action_rngs, envs)])
+    noise = np.stack([seed_envs.draw_noise(T) for seed_envs in envs])
+    walls = jnp.asarray(envs[0].walls)
+    if mode == "warmup":  # the noisy actions are known beforehand: clipped as PointMaze.step clips them
+        states, _ = rollout_given(np.clip(actions + noise, -1.0, 1.0).astype(np.float32), walls, start,
+                                  np.zeros_like(noise, np.float32))
+    elif mode == "greedy":
+        states, actions = rollout_greedy(policies[0], walls, start, goals, noise.astype(np.float32))
+    else:
+        states, actions = rollout_sampled(tuple(policies), walls, start, goals, step_keys, noise.astype(np.float32))
+    return [maze_episodes(seed_envs, s, g, states[i], actions[i])
+            for i, (seed_envs, (s, g)) in enumerate(zip(envs, resets))]
+
+
+def eval_metrics(task: tasks.Task, envs: tasks.Envs, episodes: Episodes) -> dict:
+    """Success of evaluation episodes on s*, their closest approach, and where they ended (SPEC §6.1)."""
     final_cells = envs.cells(episodes.observations[:, -1])
-    metrics = {
+    return {
         "eval/success": float(episodes.success.mean()),
         "eval/min_distance": float(episodes.min_distance.mean()),
         "eval/final_goal_distance_cells": finite_or_none(np.mean(task.goal_distance_cells()[final_cells])),
     }
-    return metrics, episodes.observations[0]
 
 
-# --------------------------------------------------------------------------------------------------------------
-# The run directory: config.json, metrics.jsonl, episodes.csv, checkpoint.npz (+ checkpoint.json), summary.json.
-
-RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "trajectories.jsonl", "checkpoint.npz",
-             "checkpoint.json", "summary.json")
-EPISODE_COLUMNS = ("episode", "env_steps", "success", "single_goal_success", "min_distance",
-                   "closest_goal_distance_cells")
-
-
-def write_json_atomic(path: Path, data: dict) -> None:
-    """Write to a temporary name, fsync, then rename: the file is either the old one or the new one."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        json.dump(data, f, indent=2)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+def evaluate(policy_params: Params, task: tasks.Task, envs: tasks.Envs, **rollout) -> tuple[dict, np.ndarray]:
+    """Success of one deterministic policy tanh(mean), commanded with s* (SPEC §6.1, §8 item 11), stepped from
+    Python; ``rollout`` (perturbations, frames) goes to ``collect_episodes``. Returns the metrics and the
+    states of the first episode, (T + 1, obs_dim). The training loop evaluates a group with
+    ``collect_round(..., 'greedy')``, which gives the same episodes."""
+    episodes = collect_episodes(envs, lambda s, g, t: policy_greedy(policy_params, s, g), multi_goal=False,
+                                **rollout)
+    return eval_metrics(task, envs, episodes), episodes.observations[0]
 
 
-def pytree_to_arrays(tree: Any) -> dict[str, np.ndarray]:
-    """Flatten a pytree to ``{path string: array}``, the npz layout of a checkpoint."""
-    leaves, _ = jax.tree_util.tree_flatten_with_path(tree)
-    return {jax.tree_util.keystr(path): np.asarray(leaf) for path, leaf in leaves}
+@partial(jax.jit, static_argnames=("config", "num_updates"))
+def train_steps_group(state: TrainState, buffer: EpisodeBuffer, keys: jax.Array, config: Config,
+                      num_updates: int) -> tuple[TrainState, dict]:
+    """:func:`train_steps` for every seed of a group in one call (state, buffer and keys with a seed axis)."""
+    return jax.vmap(lambda s, b, k: train_steps(s, b, k, config, num_updates))(state, buffer, keys)
 
 
-def arrays_to_pytree(arrays: dict[str, np.ndarray], template: Any) -> Any:
-    """Inverse of ``pytree_to_arrays`` against a template of the same structure; checks names and shapes."""
-    leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
-    restored = []
-    for path, leaf in leaves:
-        name = jax.tree_util.keystr(path)
-        if name not in arrays:
-            raise ValueError(f"checkpoint lacks the array {name}: it was written by another configuration")
-        if arrays[name].shape != np.shape(leaf):
-            raise ValueError(f"checkpoint array {name} has shape {arrays[name].shape}, expected {np.shape(leaf)}: "
-                             "it was written by another configuration")
-        restored.append(jnp.asarray(arrays[name], dtype=jnp.asarray(leaf).dtype))
-    return jax.tree_util.tree_unflatten(treedef, restored)
-
-
-def save_checkpoint(run_dir: Path, tree: Any, meta: dict) -> None:
-    """One file, ``checkpoint.npz``: the arrays keyed by pytree path plus the metadata as a JSON string (no
-    pickle anywhere), written to a temporary name, synced and renamed, so the previous checkpoint stays until
-    the new one is complete. ``checkpoint.json`` is a readable copy of the metadata."""
-    run_dir = Path(run_dir)
-    tmp = run_dir / "checkpoint.npz.tmp"
-    with open(tmp, "wb") as f:
-        np.savez(f, __meta__=np.array(json.dumps(meta)), **pytree_to_arrays(tree))
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, run_dir / "checkpoint.npz")
-    write_json_atomic(run_dir / "checkpoint.json", meta)
-
-
-def load_checkpoint(run_dir: Path, template: Any) -> tuple[Any, dict]:
-    """The pytree saved by ``save_checkpoint`` (shaped like ``template``) and its metadata. A missing,
-    truncated or foreign file raises ValueError with a one-line reason."""
-    path = Path(run_dir) / "checkpoint.npz"
-    if not path.exists():
-        raise ValueError(f"no checkpoint in {run_dir} (expected {path})")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {name: data[name] for name in data.files}
-        meta = json.loads(str(arrays.pop("__meta__")))
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
-        raise ValueError(f"checkpoint {path} is damaged or not a checkpoint ({type(error).__name__})") from None
-    return arrays_to_pytree(arrays, template), meta
-
-
-def load_policy(run_dir: Path) -> tuple[Config, Params]:
-    """The config and policy parameters of a finished or checkpointed run."""
-    config = Config.from_json(json.loads((Path(run_dir) / "config.json").read_text()))
-    task = tasks.get_task(config.task)
-    template = init_train_state(jax.random.key(0), config, task.obs_dim, task.action_dim)
-    state, _ = load_checkpoint(Path(run_dir), {"train_state": template})
-    return config, state["train_state"].policy_params
-
-
-def prepare_run_dir(run_dir: Path, force: bool) -> None:
-    """Create ``run_dir``; refuse an existing non-empty one unless ``force`` (then its run files are removed)."""
-    run_dir = Path(run_dir)
-    if run_dir.exists() and not run_dir.is_dir():
-        raise FileExistsError(f"{run_dir} exists and is not a directory")
-    if run_dir.exists() and any(run_dir.iterdir()):
-        if not force:
-            raise FileExistsError(f"run directory {run_dir} already exists; pass --resume to continue it, "
-                                  "--force to overwrite it, or --out to choose another")
-        for name in RUN_FILES:
-            (run_dir / name).unlink(missing_ok=True)
-    run_dir.mkdir(parents=True, exist_ok=True)
-
-
-def keep_first_lines(path: Path, count: int) -> None:
-    """Cut a log back to its first ``count`` lines (after a crash it may hold rows past the checkpoint)."""
-    lines = path.read_text().splitlines(keepends=True)[:count] if path.exists() else []
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(lines))
-    os.replace(tmp, path)
+add_episodes_group = jax.jit(jax.vmap(add_episodes), donate_argnums=0)
+split_keys = jax.jit(jax.vmap(lambda key: tuple(jax.random.split(key))))  # (G,) keys -> two (G,) keys
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -664,15 +721,19 @@ class Counters:
 
 
 class Progress(NamedTuple):
-    """What the loop reports after every round of episodes (the CLI draws it)."""
+    """What the loop reports of each seed after every round of episodes (the CLI draws it)."""
 
+    seed: int
     env_steps: int
     total_env_steps: int
     episodes: int
     updates: int
     first_success_episode: int | None
     eval_success: float | None
+    cells_visited: int
+    closest_goal_distance_cells: float | None
     metrics: dict
+    wall_s: float
     env_steps_per_s: float
     updates_per_s: float
 
@@ -685,281 +746,275 @@ def same_run(config: Config, saved: Config) -> None:
         raise ValueError(f"the checkpoint was written with another config ({', '.join(differ)} differ)")
 
 
-def train(config: Config, run_dir: Path | str, on_progress: Callable[[Progress], None] | None = None,
+class SeedRun:
+    """One seed of a group on the host: its config, environments, NumPy generators, counters, cells visited
+    and logs. Its arrays (train state, buffer, key) live in the group's batched pytree."""
+
+    def __init__(self, config: Config, run_dir: Path, resume: bool):
+        self.config, self.run_dir = config, Path(run_dir)
+        self.task = task = tasks.get_task(config.task)
+        seeds = np.random.SeedSequence(config.seed).spawn(3)
+        self.envs = task.make_envs(config.num_envs, seeds[0])
+        self.eval_envs = task.make_envs(config.eval_episodes, seeds[1])
+        self.action_rng = np.random.default_rng(seeds[2])
+        self.rngs = {"envs": self.envs.rng, "eval_envs": self.eval_envs.rng, "actions": self.action_rng}
+        self.distance_to_goal = task.goal_distance_cells()
+        key, key_init = jax.random.split(jax.random.key(config.seed))
+        capacity = max(config.buffer_steps // (task.episode_length + 1), config.num_envs)
+        initial_state = init_train_state(key_init, config, task.obs_dim, task.action_dim)
+        self.arrays = {
+            "train_state": initial_state,
+            # The policies of the last actor_lag + 1 rounds, newest first: env i collects with lagged_policies[i % n].
+            "lagged_policies": [initial_state.policy_params] * (config.actor_lag + 1),
+            "buffer": init_buffer(capacity, task.episode_length, task.obs_dim, task.action_dim),
+            "key": jax.random.key_data(key),
+            "visited": jnp.zeros(task.num_cells, bool),
+        }
+        self.counters = Counters(next_eval=config.eval_every, next_checkpoint=config.checkpoint_every)
+        if resume:
+            self.arrays, meta = rundir.load_checkpoint(self.run_dir, self.arrays)
+            same_run(config, Config.from_json(meta["config"]))
+            self.counters = Counters(**meta["counters"])
+            for name, rng in self.rngs.items():
+                rng.bit_generator.state = meta["rng_states"][name]
+        rows = (self.counters.metrics_rows, self.counters.episode_rows) if resume else None
+        self.logs = rundir.RunLogs(self.run_dir, config.to_json(), rows)
+        self.visited = np.array(self.arrays.pop("visited"))
+
+    def record_round(self, batch: Episodes) -> None:
+        """Count a round's episodes (the first to reach s* is the first success), mark the cells they visited
+        and write one row of episodes.csv for each."""
+        counters, episode_length = self.counters, self.task.episode_length
+        cells = self.envs.cells(batch.observations)
+        self.visited[np.unique(cells)] = True
+        closest = self.distance_to_goal[cells].min(axis=1)
+        for i in range(len(batch.success)):
+            counters.episodes += 1
+            success, reached_single_goal = bool(batch.success[i]), bool(batch.single_goal_success[i])
+            if reached_single_goal and counters.first_success_episode is None:
+                counters.first_success_episode = counters.episodes
+            counters.window_episodes += 1
+            counters.window_successes += success
+            self.logs.episodes.writerow([counters.episodes, counters.env_steps + (i + 1) * episode_length,
+                                         int(success), int(reached_single_goal),
+                                         round(float(batch.min_distance[i]), 4), finite_or_none(closest[i])])
+        counters.episode_rows += len(batch.success)
+        counters.env_steps += len(batch.success) * episode_length
+
+    def record_updates(self, num_updates: int, metrics: dict) -> None:
+        self.counters.updates += num_updates
+        self.counters.last_metrics = {k: float(v) for k, v in metrics.items()}
+        for name in ("critic_loss", "actor_loss"):
+            value = self.counters.last_metrics[name]
+            if not math.isfinite(value):
+                raise NonFiniteLoss(f"{name} became {value} by update {self.counters.updates} (env step "
+                                    f"{self.counters.env_steps}, seed {self.config.seed}); the last good "
+                                    f"checkpoint is kept in {self.run_dir}")
+
+    def record_evaluation(self, episodes: Episodes, wall_s: float) -> None:
+        counters = self.counters
+        counters.last_eval = eval_metrics(self.task, self.eval_envs, episodes)
+        counters.best_eval_success = max(counters.best_eval_success, counters.last_eval["eval/success"])
+        self.logs.write_evaluation(self.metrics_row(wall_s), episodes.observations[0])
+        counters.metrics_rows += 1
+        counters.window_episodes = counters.window_successes = 0
+
+    def exploration(self) -> dict:
+        return {"train/cells_visited": int(self.visited.sum()),
+                "train/closest_goal_distance_cells": finite_or_none(self.distance_to_goal[self.visited].min())}
+
+    def metrics_row(self, wall_s: float) -> dict:
+        """One line of metrics.jsonl: the evaluation, exploration so far, and the learner's last metrics."""
+        counters = self.counters
+        return {
+            "env_steps": counters.env_steps, "episodes": counters.episodes, "updates": counters.updates,
+            "wall_s": round(wall_s, 3),
+            **counters.last_eval,
+            "train/success_rate": counters.window_successes / max(counters.window_episodes, 1),
+            **self.exploration(),
+            "train/first_success_episode": counters.first_success_episode,
+            **{f"train/{k}": v for k, v in counters.last_metrics.items()},
+        }
+
+    def checkpoint(self, arrays: dict, timings: dict, wall_s: float) -> None:
+        self.logs.sync()
+        self.counters.wall_s, self.counters.timings = wall_s, dict(timings)
+        meta = {"config": self.config.to_json(), "counters": dataclasses.asdict(self.counters),
+                "rng_states": {name: rng.bit_generator.state for name, rng in self.rngs.items()}}
+        rundir.save_checkpoint(self.run_dir, {**arrays, "visited": self.visited}, meta)
+
+    def progress(self, wall_s: float) -> Progress:
+        counters, exploration = self.counters, self.exploration()
+        return Progress(
+            seed=self.config.seed, env_steps=counters.env_steps, total_env_steps=self.config.env_steps,
+            episodes=counters.episodes, updates=counters.updates,
+            first_success_episode=counters.first_success_episode,
+            eval_success=counters.last_eval.get("eval/success"),
+            cells_visited=exploration["train/cells_visited"],
+            closest_goal_distance_cells=exploration["train/closest_goal_distance_cells"],
+            metrics=counters.last_metrics, wall_s=wall_s, env_steps_per_s=counters.env_steps / max(wall_s, 1e-9),
+            updates_per_s=counters.updates / max(wall_s, 1e-9))
+
+    def summary(self, wall_s: float) -> dict:
+        counters = self.counters
+        return {
+            "task": self.config.task,
+            "seed": self.config.seed,
+            "finished": counters.env_steps >= self.config.env_steps,
+            "env_steps": counters.env_steps,
+            "episodes": counters.episodes,
+            "updates": counters.updates,
+            "wall_s": round(wall_s, 3),
+            "first_success_episode": counters.first_success_episode,
+            "final_eval_success": counters.last_eval.get("eval/success"),
+            "best_eval_success": counters.best_eval_success,
+            "cells_visited": int(self.visited.sum()),
+            "closest_goal_distance_cells": finite_or_none(self.distance_to_goal[self.visited].min()),
+            "final_metrics": counters.last_metrics,
+            "time_fractions": {k: round(v / max(wall_s, 1e-9), 4) for k, v in counters.timings.items()},
+            "peak_rss_mb": rundir.peak_rss_mb(),
+        }
+
+
+def group_config(configs: list[Config]) -> Config:
+    """The config a group shares: its configs may differ in their seed only, and seeds may not repeat."""
+    if not configs:
+        raise ValueError("a group needs at least one seed")
+    seeds = [c.seed for c in configs]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"a group's seeds must differ; got {seeds}")
+    for config in configs[1:]:
+        differ = [f.name for f in dataclasses.fields(Config)
+                  if f.name != "seed" and getattr(config, f.name) != getattr(configs[0], f.name)]
+        if differ:
+            raise ValueError(f"the seeds of a group share one config, but {', '.join(differ)} differ")
+    return configs[0]
+
+
+def train(config: Config, run_dir: Path | str, on_progress: Callable[[list[Progress]], None] | None = None,
           resume: bool = False, should_stop: Callable[[], bool] = lambda: False) -> dict:
-    """Alg. 1 (``alg:ours``). Writes the run directory and returns the summary dict.
+    """Alg. 1 for one seed: a group of one (:func:`train_group`). Returns the run's summary dict."""
+    return train_group([config], [run_dir], on_progress, resume, should_stop)[0]
 
-    Each round: every one of the ``num_envs`` envs runs one episode, commanded with s* (uniform random actions
-    during warm-up); the episodes go into the buffer; the learner catches up to ``updates_per_env_step``
-    updates per env step collected so far, in fused calls of ``updates_per_call``. With ``resume`` the run
-    continues from the checkpoint in ``run_dir`` exactly where it stood. When ``should_stop()`` turns true the
-    loop checkpoints at the end of the round and returns with ``summary["finished"] = False``."""
-    run_dir = Path(run_dir)
-    task = tasks.get_task(config.task)
-    seeds = np.random.SeedSequence(config.seed).spawn(3)
-    envs = task.make_envs(config.num_envs, seeds[0])
-    eval_envs = task.make_envs(config.eval_episodes, seeds[1])
-    action_rng = np.random.default_rng(seeds[2])
-    rngs = {"envs": envs.rng, "eval_envs": eval_envs.rng, "actions": action_rng}
-    key, key_init = jax.random.split(jax.random.key(config.seed))
-    episode_length = task.episode_length
-    capacity = max(config.buffer_steps // (episode_length + 1), config.num_envs)
-    initial_state = init_train_state(key_init, config, task.obs_dim, task.action_dim)
-    arrays = {
-        "train_state": initial_state,
-        # The policies of the last actor_lag + 1 rounds, newest first: env i collects with lagged_policies[i % n].
-        "lagged_policies": [initial_state.policy_params] * (config.actor_lag + 1),
-        "buffer": init_buffer(capacity, episode_length, task.obs_dim, task.action_dim),
-        "key": jax.random.key_data(key),
-        "visited": jnp.zeros(task.num_cells, bool),
-    }
-    counters = Counters(next_eval=config.eval_every, next_checkpoint=config.checkpoint_every)
-    if resume:
-        arrays, meta = load_checkpoint(run_dir, arrays)
-        same_run(config, Config.from_json(meta["config"]))
-        counters = Counters(**meta["counters"])
-        for name, rng in rngs.items():
-            rng.bit_generator.state = meta["rng_states"][name]
-        keep_first_lines(run_dir / "metrics.jsonl", counters.metrics_rows)
-        keep_first_lines(run_dir / "trajectories.jsonl", counters.metrics_rows)
-        keep_first_lines(run_dir / "episodes.csv", counters.episode_rows + 1)
-    else:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(run_dir / "config.json", config.to_json())
-        (run_dir / "metrics.jsonl").write_text("")
-        (run_dir / "trajectories.jsonl").write_text("")
-        (run_dir / "episodes.csv").write_text(",".join(EPISODE_COLUMNS) + "\n")
-    state, buffer, lagged_policies = arrays["train_state"], arrays["buffer"], arrays["lagged_policies"]
-    key = jax.random.wrap_key_data(arrays["key"])
-    visited = np.array(arrays["visited"])
-    distance_to_goal = task.goal_distance_cells()
-    steps_per_round = config.num_envs * episode_length
-    timings = counters.timings
-    start = time.perf_counter() - counters.wall_s
 
-    metrics_file = open(run_dir / "metrics.jsonl", "a")
-    trajectories_file = open(run_dir / "trajectories.jsonl", "a")
-    episodes_file = open(run_dir / "episodes.csv", "a", newline="")
-    episode_writer = csv.writer(episodes_file)
-    logs = (metrics_file, trajectories_file, episodes_file)
+def train_group(configs: list[Config], run_dirs: list[Path | str],
+                on_progress: Callable[[list[Progress]], None] | None = None, resume: bool = False,
+                should_stop: Callable[[], bool] = lambda: False) -> list[dict]:
+    """Alg. 1 (``alg:ours``) for a group of seeds of one config at once. Writes one ordinary run directory per
+    seed and returns their summary dicts.
 
-    def checkpoint() -> None:
-        for f in logs:  # the logs reach the disk before the checkpoint that counts them
-            f.flush()
-            os.fsync(f.fileno())
-        counters.wall_s = time.perf_counter() - start
-        tree = {"train_state": state, "lagged_policies": lagged_policies, "buffer": buffer,
-                "key": jax.random.key_data(key), "visited": visited}
-        meta = {"config": config.to_json(), "counters": dataclasses.asdict(counters),
-                "rng_states": {name: rng.bit_generator.state for name, rng in rngs.items()}}
-        save_checkpoint(run_dir, tree, meta)
-
+    Each round: every one of the ``num_envs`` envs of every seed runs one episode, commanded with s* (uniform
+    random actions during warm-up); the episodes go into each seed's buffer; the learner catches up to
+    ``updates_per_env_step`` updates per env step collected so far, in fused calls of ``updates_per_call``.
+    The seeds advance in lockstep, so one schedule serves them all. With ``resume`` every seed continues from
+    the checkpoint in its run directory exactly where it stood (all must stand at the same env step). When
+    ``should_stop()`` turns true the loop checkpoints at the end of the round and returns with
+    ``summary["finished"] = False``."""
+    config = group_config(configs)
+    runs = [SeedRun(c, d, resume) for c, d in zip(configs, run_dirs)]
     try:
-        while counters.env_steps < config.env_steps:
-            # Collect: one episode per env, commanded with s* (Alg. 1, line 3).
-            tick = time.perf_counter()
-            if counters.env_steps < config.warmup_steps:
-                act = lambda s, g, t: action_rng.uniform(-1.0, 1.0, size=(config.num_envs, task.action_dim))
-                batch = collect_episodes(envs, act, multi_goal=config.explore == "multi")
-            else:
-                key, key_round = jax.random.split(key)
-                batch = collect_with_policies(envs, lagged_policies, key_round, multi_goal=config.explore == "multi")
-            buffer = add_episodes(buffer, batch.observations, batch.actions, batch.commanded_goals)
-            cells = envs.cells(batch.observations)
-            visited[np.unique(cells)] = True
-            closest = distance_to_goal[cells].min(axis=1)
-            timings["collect"] += time.perf_counter() - tick
-
-            tick = time.perf_counter()
-            record_episodes(counters, batch, closest, episode_writer, episode_length)
-            timings["log"] += time.perf_counter() - tick
-
-            # Update (Alg. 1, line 4).
-            tick = time.perf_counter()
-            if counters.env_steps >= config.warmup_steps:
-                counters.update_debt += steps_per_round * config.updates_per_env_step
-                while counters.update_debt >= config.updates_per_call:
-                    key, key_update = jax.random.split(key)
-                    state, metrics = train_steps(state, buffer, key_update, config, config.updates_per_call)
-                    counters.updates += config.updates_per_call
-                    counters.update_debt -= config.updates_per_call
-                    counters.last_metrics = {k: float(v) for k, v in metrics.items()}
-                    check_finite(counters, run_dir)
-            lagged_policies = [state.policy_params] + lagged_policies[:-1]
-            timings["update"] += time.perf_counter() - tick
-
-            finished = counters.env_steps >= config.env_steps
-            if counters.env_steps >= counters.next_eval or finished:
-                counters.next_eval += config.eval_every
-                tick = time.perf_counter()
-                counters.last_eval, trajectory = evaluate(state.policy_params, task, eval_envs)
-                counters.best_eval_success = max(counters.best_eval_success, counters.last_eval["eval/success"])
-                timings["evaluate"] += time.perf_counter() - tick
-                tick = time.perf_counter()
-                row = metrics_row(counters, visited, distance_to_goal, time.perf_counter() - start)
-                metrics_file.write(json.dumps(row) + "\n")
-                trajectories_file.write(json.dumps({"env_steps": counters.env_steps,
-                                                    "states": np.round(trajectory, 3).tolist()}) + "\n")
-                counters.metrics_rows += 1
-                for f in logs:  # visible at once to anyone watching the run
-                    f.flush()
-                counters.window_episodes = counters.window_successes = 0
-                timings["log"] += time.perf_counter() - tick
-
-            stopping = should_stop()
-            due = counters.env_steps >= counters.next_checkpoint
-            if due:
-                counters.next_checkpoint += config.checkpoint_every
-            if due or finished or stopping:
-                tick = time.perf_counter()
-                checkpoint()
-                timings["log"] += time.perf_counter() - tick
-
-            if on_progress is not None:
-                elapsed = time.perf_counter() - start
-                on_progress(Progress(
-                    env_steps=counters.env_steps, total_env_steps=config.env_steps, episodes=counters.episodes,
-                    updates=counters.updates, first_success_episode=counters.first_success_episode,
-                    eval_success=counters.last_eval.get("eval/success"), metrics=counters.last_metrics,
-                    env_steps_per_s=counters.env_steps / elapsed, updates_per_s=counters.updates / elapsed))
-            if stopping:
-                break
+        return run_group(config, runs, on_progress, should_stop)
     finally:
-        for f in logs:
-            f.close()
-
-    summary = run_summary(config, counters, visited, distance_to_goal, time.perf_counter() - start)
-    write_json_atomic(run_dir / "summary.json", summary)
-    return summary
+        for run in runs:
+            run.logs.close()
 
 
-def record_episodes(counters: Counters, batch: Episodes, closest: np.ndarray, writer, episode_length: int) -> None:
-    """Count a round's episodes (the first to reach s* is the first success) and write one row of
-    episodes.csv for each."""
-    for i in range(len(batch.success)):
-        counters.episodes += 1
-        success, reached_single_goal = bool(batch.success[i]), bool(batch.single_goal_success[i])
-        if reached_single_goal and counters.first_success_episode is None:
-            counters.first_success_episode = counters.episodes
-        counters.window_episodes += 1
-        counters.window_successes += success
-        writer.writerow([counters.episodes, counters.env_steps + (i + 1) * episode_length, int(success),
-                         int(reached_single_goal), round(float(batch.min_distance[i]), 4),
-                         finite_or_none(closest[i])])
-    counters.episode_rows += len(batch.success)
-    counters.env_steps += len(batch.success) * episode_length
+def run_group(config: Config, runs: list[SeedRun], on_progress, should_stop) -> list[dict]:
+    lead = runs[0].counters  # the schedule (env steps, updates, next evaluation, ...) is every seed's
+    if any(run.counters.env_steps != lead.env_steps for run in runs):
+        raise ValueError("the checkpoints of a group stand at different env steps; resume its seeds one by one")
+    arrays = shard_seeds(stack_seeds([run.arrays for run in runs]))
+    for run in runs:
+        del run.arrays
+    state, buffer, lagged_policies = arrays["train_state"], arrays["buffer"], arrays["lagged_policies"]
+    keys = jax.vmap(jax.random.wrap_key_data)(arrays["key"])
+    envs, eval_envs = [run.envs for run in runs], [run.eval_envs for run in runs]
+    multi_goal = config.explore == "multi"
+    steps_per_round = config.num_envs * runs[0].task.episode_length
+    timings = dict(lead.timings)
+    start = time.perf_counter() - lead.wall_s
+
+    def clocked(phase: str, tick: float) -> None:
+        timings[phase] += time.perf_counter() - tick
+
+    while lead.env_steps < config.env_steps:
+        # Collect: one episode per env, commanded with s* (Alg. 1, line 3).
+        tick = time.perf_counter()
+        if lead.env_steps < config.warmup_steps:
+            rounds = collect_round(envs, "warmup", multi_goal, action_rngs=[run.action_rng for run in runs])
+        else:
+            keys, round_keys = split_keys(keys)
+            rounds = collect_round(envs, "sample", multi_goal, tuple(lagged_policies), round_keys)
+        buffer = add_episodes_group(buffer, *(jnp.asarray(np.stack([getattr(r, name) for r in rounds]), jnp.float32)
+                                              for name in ("observations", "actions", "commanded_goals")))
+        clocked("collect", tick)
+        tick = time.perf_counter()
+        for run, batch in zip(runs, rounds):
+            run.record_round(batch)
+        clocked("log", tick)
+
+        # Update (Alg. 1, line 4).
+        tick = time.perf_counter()
+        if lead.env_steps >= config.warmup_steps:
+            debt = lead.update_debt + steps_per_round * config.updates_per_env_step
+            while debt >= config.updates_per_call:
+                keys, update_keys = split_keys(keys)
+                state, metrics = train_steps_group(state, buffer, update_keys, config, config.updates_per_call)
+                metrics = jax.device_get(metrics)
+                for g, run in enumerate(runs):
+                    run.record_updates(config.updates_per_call, {k: v[g] for k, v in metrics.items()})
+                debt -= config.updates_per_call
+            for run in runs:
+                run.counters.update_debt = debt
+        lagged_policies = [state.policy_params] + lagged_policies[:-1]
+        clocked("update", tick)
+
+        finished = lead.env_steps >= config.env_steps
+        if lead.env_steps >= lead.next_eval or finished:
+            tick = time.perf_counter()
+            evaluations = collect_round(eval_envs, "greedy", False, (state.policy_params,))
+            clocked("evaluate", tick)
+            tick = time.perf_counter()
+            for run, episodes in zip(runs, evaluations):
+                run.counters.next_eval += config.eval_every
+                run.record_evaluation(episodes, time.perf_counter() - start)
+            clocked("log", tick)
+
+        stopping = should_stop()
+        due = lead.env_steps >= lead.next_checkpoint
+        if due or finished or stopping:
+            tick = time.perf_counter()
+            for g, run in enumerate(runs):
+                if due:
+                    run.counters.next_checkpoint += config.checkpoint_every
+                run.checkpoint(seed_slice({"train_state": state, "lagged_policies": lagged_policies,
+                                           "buffer": buffer, "key": jax.random.key_data(keys)}, g),
+                               timings, time.perf_counter() - start)
+            clocked("log", tick)
+
+        if on_progress is not None:
+            on_progress([run.progress(time.perf_counter() - start) for run in runs])
+        if stopping:
+            break
+
+    wall_s = time.perf_counter() - start
+    for run in runs:
+        run.counters.timings = timings
+    summaries = [run.summary(wall_s) for run in runs]
+    for run, summary in zip(runs, summaries):
+        rundir.write_json_atomic(run.run_dir / "summary.json", summary)
+    return summaries
 
 
-def collect_with_policies(envs: tasks.Envs, policies: list[Params], key: jax.Array, multi_goal: bool) -> Episodes:
-    """One training round: an episode in each env with sampled actions, env i acting with
-    ``policies[i % len(policies)]`` and the step-t key ``fold_in(split(key, T)[t], i % len(policies))``.
-
-    A point maze runs the whole episode in one jitted call (:func:`rollout_maze`); other tasks step their
-    simulators from Python (:func:`collect_episodes` with :func:`lagged_actions`). Both give the same episodes."""
-    keys = jax.random.split(key, envs.task.episode_length)
-    if not isinstance(envs, tasks.PointMaze):
-        return collect_episodes(envs, partial(lagged_actions, policies, keys), multi_goal=multi_goal)
-    start, goals = envs.reset(multi_goal=multi_goal)
-    noise = envs.draw_noise(envs.task.episode_length)
-    states, actions = rollout_maze(tuple(policies), envs.walls, start, goals, keys, noise)
-    states, actions = np.asarray(states, np.float64), np.asarray(actions, np.float64)
-    envs.states = states[-1].copy()
-    observations = np.concatenate([start[:, None], states.transpose(1, 0, 2)], axis=1)
-    distance = np.linalg.norm(goals[:, None] - observations, axis=-1)  # (N, T + 1)
-    single_goal_distance = np.linalg.norm(envs.single_goals[:, None] - observations, axis=-1)
-    radius = envs.task.success_radius
-    return Episodes(observations, actions.transpose(1, 0, 2), goals, (distance[:, 1:] < radius).any(1),
-                    (single_goal_distance[:, 1:] < radius).any(1), distance.min(1))
-
-
-@jax.jit
-def rollout_maze(policies: tuple[Params, ...], walls: jax.Array, start: jax.Array, goals: jax.Array,
-                 keys: jax.Array, noise: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """T steps of (sampled action, ``tasks.slide``) under ``lax.scan``: the actions of :func:`lagged_actions`
-    and the dynamics of ``PointMaze.step``, with its noise ``noise`` (T, N, 2) drawn beforehand. Returns the
-    post-step states and the actions, both (T, N, 2)."""
-    num_envs = start.shape[0]
-    groups = [np.arange(lag, num_envs, len(policies)) for lag in range(len(policies))]
-
-    def step(states, inputs):
-        key, step_noise = inputs
-        actions = jnp.zeros_like(states)
-        for lag, (params, group) in enumerate(zip(policies, groups)):
-            sampled, _ = sample_action(params, states[group], goals[group], jax.random.fold_in(key, lag))
-            actions = actions.at[group].set(sampled)
-        next_states = tasks.slide(walls, states, jnp.clip(actions + step_noise, -1.0, 1.0))
-        return next_states, (next_states, actions)
-
-    _, (states, actions) = jax.lax.scan(step, jnp.asarray(start, jnp.float32), (keys, noise))
-    return states, actions
-
-
-def lagged_actions(policies: list[Params], keys: jax.Array, states: np.ndarray, goals: np.ndarray,
-                   t: int) -> np.ndarray:
-    """Sampled actions at step t, env i acting with ``policies[i % len(policies)]``. (N, action_dim)."""
-    groups = [np.arange(lag, len(states), len(policies)) for lag in range(len(policies))]
-    sampled = [np.asarray(policy_sample(params, states[group], goals[group], jax.random.fold_in(keys[t], lag)))
-               for lag, (params, group) in enumerate(zip(policies, groups))]
-    actions = np.empty((len(states), sampled[0].shape[1]))
-    for group, group_actions in zip(groups, sampled):
-        actions[group] = group_actions
-    return actions
+def load_policy(run_dir: Path) -> tuple[Config, Params]:
+    """The config and policy parameters of a finished or checkpointed run."""
+    config = Config.from_json(rundir.read_json(Path(run_dir) / "config.json"))
+    task = tasks.get_task(config.task)
+    template = init_train_state(jax.random.key(0), config, task.obs_dim, task.action_dim)
+    state, _ = rundir.load_checkpoint(Path(run_dir), {"train_state": template})
+    return config, state["train_state"].policy_params
 
 
 def finite_or_none(value: float) -> float | None:
     """JSON has no infinity: the distance to an unreachable goal is written as null."""
     return float(value) if np.isfinite(value) else None
-
-
-def check_finite(counters: Counters, run_dir: Path) -> None:
-    for name in ("critic_loss", "actor_loss"):
-        value = counters.last_metrics[name]
-        if not math.isfinite(value):
-            raise NonFiniteLoss(f"{name} became {value} by update {counters.updates} (env step "
-                                f"{counters.env_steps}); the last good checkpoint is kept in {run_dir}")
-
-
-def metrics_row(counters: Counters, visited: np.ndarray, distance_to_goal: np.ndarray, wall_s: float) -> dict:
-    """One line of metrics.jsonl: the evaluation, exploration so far, and the learner's last metrics."""
-    return {
-        "env_steps": counters.env_steps, "episodes": counters.episodes, "updates": counters.updates,
-        "wall_s": round(wall_s, 3),
-        **counters.last_eval,
-        "train/success_rate": counters.window_successes / max(counters.window_episodes, 1),
-        "train/cells_visited": int(visited.sum()),
-        "train/closest_goal_distance_cells": finite_or_none(distance_to_goal[visited].min()),
-        "train/first_success_episode": counters.first_success_episode,
-        **{f"train/{k}": v for k, v in counters.last_metrics.items()},
-    }
-
-
-def run_summary(config: Config, counters: Counters, visited: np.ndarray, distance_to_goal: np.ndarray,
-                wall_s: float) -> dict:
-    return {
-        "task": config.task,
-        "seed": config.seed,
-        "finished": counters.env_steps >= config.env_steps,
-        "env_steps": counters.env_steps,
-        "episodes": counters.episodes,
-        "updates": counters.updates,
-        "wall_s": round(wall_s, 3),
-        "first_success_episode": counters.first_success_episode,
-        "final_eval_success": counters.last_eval.get("eval/success"),
-        "best_eval_success": counters.best_eval_success,
-        "cells_visited": int(visited.sum()),
-        "closest_goal_distance_cells": finite_or_none(distance_to_goal[visited].min()),
-        "final_metrics": counters.last_metrics,
-        "time_fractions": {k: round(v / max(wall_s, 1e-9), 4) for k, v in counters.timings.items()},
-        "peak_rss_mb": peak_rss_mb(),
-    }
-
-
-def peak_rss_mb() -> float | None:
-    """Peak resident memory of this process in MiB (for a resumed run, of the last process); None where the
-    platform has no ``resource`` module (Windows)."""
-    try:
-        import resource
-    except ImportError:
-        return None
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux, bytes on macOS
-    return round(peak / (2**20 if sys.platform == "darwin" else 2**10), 1)

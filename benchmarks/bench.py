@@ -127,8 +127,9 @@ def bench_env(repeats, steps=200):
         seconds = timed(lambda: sm.collect_episodes(envs, act, multi_goal=False), repeats)
         results[f"policy_collection_python_loop_{n}_envs"] = round(n * task.episode_length / seconds)
         # What `train` runs on a maze: the whole episode of policy and maze in one jitted lax.scan.
-        sm.collect_with_policies(envs, [params], key, multi_goal=False)
-        seconds = timed(lambda: sm.collect_with_policies(envs, [params], key, multi_goal=False), repeats)
+        policies, keys_ = (sm.stack_seeds([params]),), jax.random.split(key, 1)
+        sm.collect_round([envs], "sample", False, policies, keys_)
+        seconds = timed(lambda: sm.collect_round([envs], "sample", False, policies, keys_), repeats)
         results[f"policy_collection_fused_{n}_envs"] = round(n * task.episode_length / seconds)
     return results
 

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
+import rundir  # noqa: E402
 import sgcrl_mini as sm  # noqa: E402
 import tasks  # noqa: E402
 
@@ -61,7 +62,7 @@ def main():
         config = sm.Config.from_json(json.loads((run / "config.json").read_text()))
         task = tasks.get_task(config.task)
         template = {"train_state": sm.init_train_state(jax.random.key(0), config, task.obs_dim, task.action_dim)}
-        arrays, meta = sm.load_checkpoint(run, template)
+        arrays, meta = rundir.load_checkpoint(run, template)
         policy = arrays["train_state"].policy_params
         print(f"{run} ({meta['counters']['updates']:,} updates, {meta['counters']['env_steps']:,} env steps)")
         print("  saturation:", saturation(policy, task))

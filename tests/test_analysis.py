@@ -62,7 +62,7 @@ def test_mean_and_standard_error():
 
 def test_ablate_runs_end_to_end_and_plot_reads_it(tmp_path):
     out = tmp_path / "ablation"
-    args = ["ablate", "--explore", "multi", "--task", "open", "--seeds", "2", "--steps", "1600", "--batch-size", "16",
+    args = ["ablate", "--explore", "multi", "--task", "open", "--seeds", "0-1", "--steps", "1600", "--batch-size", "16",
             "--out", str(out)]
     result = cli(*args)
     assert result.returncode == 0, result.stderr
@@ -79,7 +79,7 @@ def test_ablate_runs_end_to_end_and_plot_reads_it(tmp_path):
     assert "final eval success" in result.stdout
 
     again = cli(*args, "--resume")
-    assert again.returncode == 0 and again.stdout.count("finished already") == 4
+    assert again.returncode == 0 and "4 run(s) finished already" in again.stdout
     refused = cli(*args)
     assert refused.returncode == 2 and "already exists" in refused.stderr
 

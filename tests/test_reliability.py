@@ -184,20 +184,21 @@ def test_a_batch_larger_than_the_first_buffer_is_refused(tmp_path):
 
 
 def test_a_non_finite_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
-    real = sm.train_steps
+    real = sm.train_steps_group
     calls = {"n": 0}
 
-    def poisoned(state, buffer, key, config, num_updates):
+    def poisoned(state, buffer, keys, config, num_updates):
         calls["n"] += 1
-        state, metrics = real(state, buffer, key, config, num_updates)
-        return state, {**metrics, "critic_loss": np.float32("nan")} if calls["n"] == 6 else metrics
+        state, metrics = real(state, buffer, keys, config, num_updates)
+        nan = np.full(len(keys), np.float32("nan"))
+        return state, {**metrics, "critic_loss": nan} if calls["n"] == 6 else metrics
 
-    monkeypatch.setattr(sm, "train_steps", poisoned)
+    monkeypatch.setattr(sm, "train_steps_group", poisoned)
     config = sm.make_config("default", task="open", env_steps=4000, num_envs=4, hidden=(16, 16), batch_size=8,
                             warmup_steps=400, eval_every=400, eval_episodes=2, checkpoint_every=200)
-    with pytest.raises(sm.NonFiniteLoss, match=r"critic_loss became nan by update 300 \(env step 1400\)"):
+    with pytest.raises(sm.NonFiniteLoss, match=r"critic_loss became nan by update 300 \(env step 1400, seed 0\)"):
         sm.train(config, tmp_path)
     meta = json.loads((tmp_path / "checkpoint.json").read_text())
     assert meta["counters"]["env_steps"] == 1200  # the last round before the bad one
-    monkeypatch.setattr(sm, "train_steps", real)
+    monkeypatch.setattr(sm, "train_steps_group", real)
     assert sm.train(config, tmp_path, resume=True)["finished"]

@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import rundir
 import sgcrl_mini as sm
 
 KEY = jax.random.key(0)
@@ -85,20 +86,37 @@ def test_lagged_actors_act_with_the_policy_of_their_group():
 
 
 
-@pytest.mark.parametrize("multi_goal", [False, True])
-def test_maze_rollout_in_one_jit_gives_the_episodes_of_the_python_loop(multi_goal):
+@pytest.mark.parametrize("mode,multi_goal", [("sample", False), ("sample", True), ("greedy", False),
+                                             ("warmup", False)])
+def test_a_groups_maze_round_in_one_jit_gives_the_episodes_of_the_python_loop(mode, multi_goal):
+    """The fused, batched maze rollout of a group of two seeds against stepping each seed from Python."""
     import tasks
     from functools import partial
 
     task = tasks.get_task("spiral")
     config = small_config()
-    policies = [sm.init_train_state(jax.random.key(s), config, 2, 2).policy_params for s in (1, 2)]
-    fused = sm.collect_with_policies(task.make_envs(6, 3), policies, KEY, multi_goal=multi_goal)
-    keys = jax.random.split(KEY, task.episode_length)
-    loop = sm.collect_episodes(task.make_envs(6, 3), partial(sm.lagged_actions, policies, keys), multi_goal=multi_goal)
-    assert np.ptp(fused.observations[:, -1], axis=0).max() > 0.5  # the envs went different ways
-    for name in sm.Episodes._fields:
-        assert np.array_equal(getattr(fused, name), getattr(loop, name)), name
+    # Two seeds, each with two lagged policies (env i acts with policy i % 2).
+    policies = [[sm.init_train_state(jax.random.key(10 * g + s), config, 2, 2).policy_params for s in (1, 2)]
+                for g in range(2)]
+    stacked = tuple(sm.stack_seeds([policies[g][lag] for g in range(2)]) for lag in range(2))
+    keys = jax.random.split(KEY, 2)
+    fused = sm.collect_round([task.make_envs(6, 3 + g) for g in range(2)], mode, multi_goal, stacked, keys,
+                             [np.random.default_rng(g) for g in range(2)])
+    for g in range(2):
+        envs = task.make_envs(6, 3 + g)
+        if mode == "sample":
+            act = partial(sm.lagged_actions, policies[g], jax.random.split(keys[g], task.episode_length))
+        elif mode == "greedy":
+            act = lambda s, goal, t, p=policies[g][0]: np.asarray(sm.policy_greedy(p, s, goal))
+        else:
+            act = lambda s, goal, t, rng=np.random.default_rng(g): rng.uniform(-1.0, 1.0, size=(6, 2))
+        loop = sm.collect_episodes(envs, act, multi_goal=multi_goal)
+        if mode != "greedy":  # the envs went different ways
+            assert np.ptp(fused[g].observations[:, -1], axis=0).max() > 0.5
+        for name in sm.Episodes._fields:
+            assert np.array_equal(getattr(fused[g], name), getattr(loop, name)), (g, name)
+    assert not np.array_equal(fused[0].observations, fused[1].observations)  # each seed is its own
+
 
 def test_buffer_is_fifo_over_whole_episodes():
     buffer = make_buffer(num_episodes=5)
@@ -295,9 +313,9 @@ def test_config_round_trips_through_json():
 def test_checkpoint_round_trips_and_is_not_a_pickle(tmp_path):
     config = small_config()
     state = sm.init_train_state(KEY, config, 2, 2)
-    sm.save_checkpoint(tmp_path, {"train_state": state}, {"env_steps": 7})
+    rundir.save_checkpoint(tmp_path, {"train_state": state}, {"env_steps": 7})
     template = sm.init_train_state(jax.random.key(1), config, 2, 2)
-    restored, meta = sm.load_checkpoint(tmp_path, {"train_state": template})
+    restored, meta = rundir.load_checkpoint(tmp_path, {"train_state": template})
     assert meta == {"env_steps": 7}
     for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(restored["train_state"])):
         assert np.array_equal(a, b)
@@ -307,7 +325,7 @@ def test_checkpoint_round_trips_and_is_not_a_pickle(tmp_path):
 
 def test_checkpoint_of_another_network_size_is_refused(tmp_path):
     state = sm.init_train_state(KEY, small_config(), 2, 2)
-    sm.save_checkpoint(tmp_path, {"train_state": state}, {})
+    rundir.save_checkpoint(tmp_path, {"train_state": state}, {})
     template = sm.init_train_state(KEY, small_config(hidden=(64, 64)), 2, 2)
     with pytest.raises(ValueError, match="has shape"):
-        sm.load_checkpoint(tmp_path, {"train_state": template})
+        rundir.load_checkpoint(tmp_path, {"train_state": template})

@@ -1,0 +1,193 @@
+"""The run directory on disk: atomic JSON, npz checkpoints, the logs and their truncation on resume.
+
+This module knows files, not the algorithm: it never imports ``sgcrl_mini``. A run directory holds
+``config.json``, ``metrics.jsonl``, ``episodes.csv``, ``trajectories.jsonl``, ``checkpoint.npz`` (with a readable
+``checkpoint.json``) and ``summary.json``. A group of seeds trained together writes one ordinary run directory
+per seed, ``DIR/seedN``, next to ``DIR/group.json``, which names the seeds.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import sys
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "trajectories.jsonl", "checkpoint.npz",
+             "checkpoint.json", "summary.json", "plot.png")
+EPISODE_COLUMNS = ("episode", "env_steps", "success", "single_goal_success", "min_distance",
+                   "closest_goal_distance_cells")
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    """Write to a temporary name, fsync, then rename: the file is either the old one or the new one."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=2)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def read_json(path: Path) -> Any:
+    return json.loads(Path(path).read_text())
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Checkpoints: one npz of arrays keyed by pytree path, metadata as a JSON string, no pickle.
+
+
+def pytree_to_arrays(tree: Any) -> dict[str, np.ndarray]:
+    """Flatten a pytree to ``{path string: array}``, the npz layout of a checkpoint."""
+    leaves, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return {jax.tree_util.keystr(path): np.asarray(leaf) for path, leaf in leaves}
+
+
+def arrays_to_pytree(arrays: dict[str, np.ndarray], template: Any) -> Any:
+    """Inverse of ``pytree_to_arrays`` against a template of the same structure; checks names and shapes."""
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
+    restored = []
+    for path, leaf in leaves:
+        name = jax.tree_util.keystr(path)
+        if name not in arrays:
+            raise ValueError(f"checkpoint lacks the array {name}: it was written by another configuration")
+        if arrays[name].shape != np.shape(leaf):
+            raise ValueError(f"checkpoint array {name} has shape {arrays[name].shape}, expected {np.shape(leaf)}: "
+                             "it was written by another configuration")
+        restored.append(jnp.asarray(arrays[name], dtype=jnp.asarray(leaf).dtype))
+    return jax.tree_util.tree_unflatten(treedef, restored)
+
+
+def save_checkpoint(run_dir: Path, tree: Any, meta: dict) -> None:
+    """One file, ``checkpoint.npz``: the arrays keyed by pytree path plus the metadata as a JSON string (no
+    pickle anywhere), written to a temporary name, synced and renamed, so the previous checkpoint stays until
+    the new one is complete. ``checkpoint.json`` is a readable copy of the metadata."""
+    run_dir = Path(run_dir)
+    tmp = run_dir / "checkpoint.npz.tmp"
+    with open(tmp, "wb") as f:
+        np.savez(f, __meta__=np.array(json.dumps(meta)), **pytree_to_arrays(tree))
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, run_dir / "checkpoint.npz")
+    write_json_atomic(run_dir / "checkpoint.json", meta)
+
+
+def load_checkpoint(run_dir: Path, template: Any) -> tuple[Any, dict]:
+    """The pytree saved by ``save_checkpoint`` (shaped like ``template``) and its metadata. A missing,
+    truncated or foreign file raises ValueError with a one-line reason."""
+    path = Path(run_dir) / "checkpoint.npz"
+    if not path.exists():
+        raise ValueError(f"no checkpoint in {run_dir} (expected {path})")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+        meta = json.loads(str(arrays.pop("__meta__")))
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
+        raise ValueError(f"checkpoint {path} is damaged or not a checkpoint ({type(error).__name__})") from None
+    return arrays_to_pytree(arrays, template), meta
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Directories and logs
+
+
+def prepare_run_dir(run_dir: Path, force: bool) -> None:
+    """Create ``run_dir``; refuse an existing non-empty one unless ``force`` (then its run files are removed)."""
+    run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise FileExistsError(f"{run_dir} exists and is not a directory")
+    if run_dir.exists() and any(run_dir.iterdir()):
+        if not force:
+            raise FileExistsError(f"run directory {run_dir} already exists; pass --resume to continue it, "
+                                  "--force to overwrite it, or --out to choose another")
+        for name in RUN_FILES + ("group.json",):
+            (run_dir / name).unlink(missing_ok=True)
+        for seed_dir in run_dir.glob("seed*"):  # the seeds of a group
+            if (seed_dir / "config.json").exists():
+                prepare_run_dir(seed_dir, force=True)
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+
+def keep_first_lines(path: Path, count: int) -> None:
+    """Cut a log back to its first ``count`` lines (after a crash it may hold rows past the checkpoint)."""
+    lines = path.read_text().splitlines(keepends=True)[:count] if path.exists() else []
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text("".join(lines))
+    os.replace(tmp, path)
+
+
+class RunLogs:
+    """The three logs of a run, open for appending: ``metrics.jsonl`` and ``trajectories.jsonl`` (one row per
+    evaluation) and ``episodes.csv`` (one row per training episode).
+
+    A new run starts them empty (``episodes.csv`` with its header) and writes ``config.json``; a resumed one
+    first cuts them back to the rows its checkpoint counts, so no row is duplicated or missing."""
+
+    def __init__(self, run_dir: Path, config: dict, rows: tuple[int, int] | None = None):
+        self.run_dir = run_dir = Path(run_dir)
+        if rows is None:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(run_dir / "config.json", config)
+            (run_dir / "metrics.jsonl").write_text("")
+            (run_dir / "trajectories.jsonl").write_text("")
+            (run_dir / "episodes.csv").write_text(",".join(EPISODE_COLUMNS) + "\n")
+        else:
+            metrics_rows, episode_rows = rows
+            keep_first_lines(run_dir / "metrics.jsonl", metrics_rows)
+            keep_first_lines(run_dir / "trajectories.jsonl", metrics_rows)
+            keep_first_lines(run_dir / "episodes.csv", episode_rows + 1)
+        self.metrics = open(run_dir / "metrics.jsonl", "a")
+        self.trajectories = open(run_dir / "trajectories.jsonl", "a")
+        self.episodes_file = open(run_dir / "episodes.csv", "a", newline="")
+        self.episodes = csv.writer(self.episodes_file)
+        self.files = (self.metrics, self.trajectories, self.episodes_file)
+
+    def write_evaluation(self, row: dict, trajectory: np.ndarray) -> None:
+        self.metrics.write(json.dumps(row) + "\n")
+        self.trajectories.write(json.dumps({"env_steps": row["env_steps"],
+                                            "states": np.round(trajectory, 3).tolist()}) + "\n")
+        for f in self.files:  # visible at once to anyone watching the run
+            f.flush()
+
+    def sync(self) -> None:
+        """The logs reach the disk before the checkpoint that counts them."""
+        for f in self.files:
+            f.flush()
+            os.fsync(f.fileno())
+
+    def close(self) -> None:
+        for f in self.files:
+            f.close()
+
+
+def last_row(run_dir: Path) -> dict | None:
+    """The newest complete row of ``metrics.jsonl`` (what a watcher of a running run reads), or None."""
+    path = Path(run_dir) / "metrics.jsonl"
+    if not path.exists():
+        return None
+    lines = path.read_text().splitlines()
+    for line in reversed(lines):
+        try:
+            return json.loads(line)
+        except json.JSONDecodeError:  # a row being written
+            continue
+    return None
+
+
+def peak_rss_mb() -> float | None:
+    """Peak resident memory of this process in MiB (for a resumed run, of the last process); None where the
+    platform has no ``resource`` module (Windows)."""
+    try:
+        import resource
+    except ImportError:
+        return None
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux, bytes on macOS
+    return round(peak / (2**20 if sys.platform == "darwin" else 2**10), 1)
