@@ -116,7 +116,7 @@ def train(
     seeds: Optional[str] = typer.Option(None, help="Train several seeds together, e.g. 0-9 or 3,5,8: each "
                                                    "writes OUT/seedN."),
     group_size: Optional[int] = typer.Option(None, min=1, help="Seeds batched into one program (point mazes). "
-                                                               "[5 on a CPU, all on a GPU]"),
+                                                               "[all on a GPU; on a CPU seeds/jobs, at most 5]"),
     jobs: Optional[int] = typer.Option(None, min=1, help="Worker processes for the groups. [number of cores]"),
     backend: str = typer.Option("local", help="Where groups run: 'local' processes or 'ray' tasks."),
     steps: Optional[int] = typer.Option(None, min=1, help="Environment steps to train for. [preset's]"),
@@ -182,7 +182,7 @@ def train(
             run_dir = out if out is not None else default_run_dir(task, preset or "default", config.explore, label)
             rundir.prepare_run_dir(run_dir, force=force)
             if seed_list is not None:
-                size = group_size or launch.default_group_size()
+                size = group_size or launch.default_group_size(len(seed_list), workers)
                 if not isinstance(tasks.get_task(task), tasks.MazeTask):
                     size = 1  # MuJoCo simulators step from Python: a Sawyer group is one seed per process
                 plan = {"seeds": seed_list, "groups": launch.plan_groups(seed_list, size),
@@ -450,7 +450,7 @@ def ablate(
                                                               "keeps 32). [preset's]"),
     preset: str = typer.Option("default", help="Preset of every run: default or paper."),
     group_size: Optional[int] = typer.Option(None, min=1, help="Seeds batched into one program. "
-                                                               "[5 on a CPU, all on a GPU]"),
+                                                               "[all on a GPU; on a CPU seeds/jobs, at most 5]"),
     jobs: Optional[int] = typer.Option(None, min=1, help="Worker processes for the groups. [number of cores]"),
     backend: str = typer.Option("local", help="Where groups run: 'local' processes or 'ray' tasks."),
     out: Optional[Path] = typer.Option(None, help="Ablation directory. [ablations/NAME]"),
@@ -483,7 +483,8 @@ def ablate(
     try:
         base = sgcrl_mini.make_config(preset, task=task, env_steps=steps, batch_size=batch_size)
         variants = analysis.ablation_variants(base, varied)
-        size = group_size or launch.default_group_size()
+        # Every worker busy: the variants' groups together fill the workers.
+        size = group_size or launch.default_group_size(len(seed_list) * len(variants), workers)
         if not isinstance(tasks.get_task(task), tasks.MazeTask):
             size = 1
         groups = launch.plan_groups(seed_list, size)

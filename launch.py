@@ -62,12 +62,15 @@ def seeds_label(seeds: list[int]) -> str:
     return ",".join(map(str, seeds))
 
 
-def default_group_size() -> int:
-    """Seeds per group: all of them on an accelerator, which wants the widest batch; 5 on a CPU, where the
-    throughput per core stops growing at two seeds (BENCHMARKS.md) and smaller groups keep every core busy."""
+def default_group_size(num_seeds: int, workers: int) -> int:
+    """Seeds per group: all of them on an accelerator, which wants the widest batch; on a CPU enough to give
+    every worker a group, at most 5, since the throughput of one core stops growing at about two seeds
+    (BENCHMARKS.md) and smaller groups keep every core busy."""
     import jax
 
-    return 1_000_000 if jax.default_backend() != "cpu" else DEFAULT_GROUP_SIZE_CPU
+    if jax.default_backend() != "cpu":
+        return num_seeds
+    return max(1, min(DEFAULT_GROUP_SIZE_CPU, -(-num_seeds // workers)))
 
 
 class Job(NamedTuple):
@@ -150,7 +153,8 @@ def run_jobs(jobs: list[Job], workers: int, backend: str = "local",
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     single_threaded_xla()  # the workers inherit the environment
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=stop_with_parent) as pool:
         pending = {pool.submit(run_job, job) for job in jobs}
         while pending:
             done, pending = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
@@ -160,6 +164,16 @@ def run_jobs(jobs: list[Job], workers: int, backend: str = "local",
                 for future in pending:
                     future.cancel()
             watch()
+
+
+def stop_with_parent() -> None:
+    """A worker whose parent dies (killed, even with SIGKILL) gets SIGINT, so its group checkpoints and stops
+    instead of training on unwatched. Linux only (prctl PR_SET_PDEATHSIG); elsewhere nothing."""
+    import ctypes
+    import sys
+
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None).prctl(1, signal.SIGINT)  # 1 = PR_SET_PDEATHSIG
 
 
 def run_jobs_on_ray(jobs: list[Job], workers: int, watch, stopping) -> None:

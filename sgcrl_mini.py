@@ -313,7 +313,7 @@ def policy_gaussian(params: Params, state, goal) -> tuple[jax.Array, jax.Array]:
 def sample_action(params: Params, state, goal, key) -> tuple[jax.Array, jax.Array]:
     """a = tanh(u), u ~ N(mean, std), reparameterised; returns (action, log π(a | s, g))."""
     mean, std = policy_gaussian(params, state, goal)
-    noise = jax.random.normal(key, mean.shape)
+    noise = jax.random.normal(key, mean.shape, mean.dtype)
     u = mean + std * noise
     gaussian_log_prob = -0.5 * noise**2 - jnp.log(std) - 0.5 * jnp.log(2 * jnp.pi)
     # log |d tanh(u)/du| = log(1 - tanh(u)^2), written stably.
@@ -536,8 +536,10 @@ def lagged_actions(policies: list[Params], keys: jax.Array, states: np.ndarray, 
 
 
 def lagged_sample(policies: tuple[Params, ...], goals: jax.Array, states: jax.Array, key: jax.Array) -> jax.Array:
-    """:func:`lagged_actions` in JAX, for one step inside a scan: env i samples from ``policies[i % n]``."""
+    """:func:`lagged_actions` in JAX, for one step inside a scan: env i samples from ``policies[i % n]``. The
+    policy sees the float32 states the buffer stores."""
     num_envs = states.shape[0]
+    states = states.astype(jnp.float32)
     actions = jnp.zeros_like(states)
     for lag, params in enumerate(policies):
         group = np.arange(lag, num_envs, len(policies))
@@ -572,7 +574,7 @@ def rollout_sampled(policies: tuple[Params, ...], walls, start, goals, keys, noi
 @jax.jit
 def rollout_greedy(params: Params, walls, start, goals, noise):
     """Evaluation episodes: the deterministic action tanh(mean) on the commanded goal."""
-    return jax.vmap(lambda p, s, g, n: scan_maze(lambda x, _: greedy_action(p, x, g), walls, s, n,
+    return jax.vmap(lambda p, s, g, n: scan_maze(lambda x, _: greedy_action(p, x.astype(jnp.float32), g), walls, s, n,
                                                  jnp.zeros(n.shape[0])))(params, start, goals, noise)
 
 
@@ -642,19 +644,19 @@ def collect_round(envs: list[tasks.Envs], mode: str, multi_goal: bool, policies:
         return [collect_episodes(seed_envs, act(g), multi_goal) for g, seed_envs in enumerate(envs)]
 
     resets = [seed_envs.reset(multi_goal=multi_goal) for seed_envs in envs]
-    start = np.stack([s for s, _ in resets]).astype(np.float32)
-    goals = np.stack([g for _, g in resets]).astype(np.float32)
+    start, goals = np.stack([s for s, _ in resets]), np.stack([g for _, g in resets])
     if mode == "warmup":  # the same numbers, in the same order, as T draws of one step's actions
         actions = np.stack([rng.uniform(-1.0, 1.0, size=(T, e.num_envs, A)) for rng, e in zip(action_rngs, envs)])
     noise = np.stack([seed_envs.draw_noise(T) for seed_envs in envs])
     walls = jnp.asarray(envs[0].walls)
-    if mode == "warmup":  # the noisy actions are known beforehand: clipped as PointMaze.step clips them
-        states, _ = rollout_given(np.clip(actions + noise, -1.0, 1.0).astype(np.float32), walls, start,
-                                  np.zeros_like(noise, np.float32))
-    elif mode == "greedy":
-        states, actions = rollout_greedy(policies[0], walls, start, goals, noise.astype(np.float32))
-    else:
-        states, actions = rollout_sampled(tuple(policies), walls, start, goals, step_keys, noise.astype(np.float32))
+    with jax.enable_x64(True):  # the maze steps in float64, as in PointMaze.step; the policy in float32
+        if mode == "warmup":
+            states, _ = rollout_given(actions, walls, start, noise)
+        elif mode == "greedy":
+            states, actions = rollout_greedy(policies[0], walls, start, goals.astype(np.float32), noise)
+        else:
+            states, actions = rollout_sampled(tuple(policies), walls, start, goals.astype(np.float32), step_keys,
+                                              noise)
     return [maze_episodes(seed_envs, s, g, states[i], actions[i])
             for i, (seed_envs, (s, g)) in enumerate(zip(envs, resets))]
 

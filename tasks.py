@@ -5,8 +5,11 @@ A point maze is a 2-D point in continuous cell units, ``state = (row, col)``, mo
 
 Every maze here is *vectorised*: one :class:`PointMaze` steps ``num_envs`` independent points at once, each
 seeded through one ``np.random.Generator`` (no global RNG). The wall-sliding substeps are one jitted JAX
-function, :func:`slide`, so that the training loop can also run a whole episode of policy and maze inside one
-``lax.scan`` (``sgcrl_mini.rollout_maze``) with exactly the dynamics of :meth:`PointMaze.step`. The
+function, :func:`slide`, so that the training loop can also run a whole round of policy and maze inside one
+``lax.scan`` (``sgcrl_mini.collect_round``) with exactly the dynamics of :meth:`PointMaze.step`. The state steps
+in float64, as the release's does (SPEC §1.2): JAX computes :func:`slide` in 64 bits inside
+``jax.enable_x64``, since a saturated action lands a state exactly on a cell boundary, where float32 rounding
+would decide a wall collision differently. The
 observation of the agent is the state alone; the goal is handed to the policy separately, and the critic never
 sees the commanded goal.
 
@@ -248,7 +251,8 @@ class PointMaze:
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, 2)
         actions = np.clip(actions + self.draw_noise(), -1.0, 1.0)
-        states = np.asarray(slide(self.walls, self.states, actions), dtype=np.float64)
+        with jax.enable_x64(True):  # float64 dynamics (module docstring)
+            states = np.asarray(slide(self.walls, self.states, actions), dtype=np.float64)
         self.states = states
         reached = np.linalg.norm(self.goals - states, axis=-1) < self.task.success_radius
         return states.copy(), reached

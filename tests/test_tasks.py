@@ -118,3 +118,38 @@ def test_first_success_means_reaching_s_star_even_when_goals_are_sampled():
     _, goals = envs.reset(multi_goal=True)
     assert not np.allclose(goals, [10.0, 10.0])
     assert envs.reached_single_goal(np.array([[10.0, 9.5], [5.0, 5.0]])).tolist() == [True, False]
+
+
+def reference_step(walls, state, action):
+    """SPEC §1.3 written out in plain float64 Python, one env: 10 substeps, axis 0 then axis 1, a move kept only
+    if the new point is inside [0, H] x [0, W] and not in a wall cell."""
+    height, width = walls.shape
+    state = [float(state[0]), float(state[1])]
+    for _ in range(10):
+        for axis in (0, 1):
+            tentative = list(state)
+            tentative[axis] += 0.1 * float(action[axis])
+            row, col = (min(max(int(np.floor(c)), 0), n - 1) for c, n in zip(tentative, (height, width)))
+            inside = 0 <= tentative[0] <= height and 0 <= tentative[1] <= width
+            if inside and walls[row, col] == 0:
+                state = tentative
+    return state
+
+
+@pytest.mark.parametrize("task_name", ["spiral", "u-maze"])
+def test_the_maze_steps_in_float64_axis_0_then_axis_1_as_spec_says(task_name):
+    """Saturated actions put states exactly on cell boundaries, where float32 rounding or the other axis order
+    decides a collision differently: every step must match the float64 reference to 1e-12."""
+    task = tasks.get_task(task_name)
+    envs = task.make_envs(64, 5)
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        before = envs.observe()
+        actions = rng.choice([-1.0, 1.0], size=(64, 2)) * rng.choice([1.0, 1.0, 0.7], size=(64, 2))
+        noise_rng_state = envs.rng.bit_generator.state
+        noise = envs.draw_noise()
+        envs.rng.bit_generator.state = noise_rng_state  # step draws the same noise again
+        after, _ = envs.step(actions)
+        for i in range(64):
+            expected = reference_step(task.walls, before[i], np.clip(actions[i] + noise[i], -1.0, 1.0))
+            assert np.abs(after[i] - expected).max() < 1e-12, (i, before[i], actions[i])
