@@ -15,24 +15,12 @@ import pytest
 
 import launch
 import sgcrl_mini as sm
+from conftest import rows_without_time, train_cli
 
-ROOT = Path(__file__).parents[1]
 TINY = ["--steps", "6000", "--num-envs", "4", "--hidden", "16,16", "--batch-size", "8", "--warmup-steps", "400",
         "--eval-every", "800", "--eval-episodes", "2", "--checkpoint-every", "800"]
-
-
-def cli(*args, wait=True):
-    command = [sys.executable, "-m", "cli", "train", "open", *args]
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "200"}
-    if wait:
-        return subprocess.run(command, capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
-    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT,
-                            start_new_session=True)
-
-
-def rows(run_dir):
-    lines = (run_dir / "metrics.jsonl").read_text().splitlines()
-    return [{k: v for k, v in json.loads(line).items() if k != "wall_s"} for line in lines]
+ROOT = Path(__file__).parents[1]
+cli, rows = train_cli, rows_without_time
 
 
 def assert_same_seeds(a, b, seeds):

@@ -2,11 +2,8 @@
 
 import hashlib
 import json
-import os
 import random
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -14,23 +11,14 @@ import numpy as np
 import pytest
 
 import sgcrl_mini as sm
+from conftest import rows_without_time, train_cli
 
 ROOT = Path(__file__).parents[1]
 RUN = ["--steps", "8000", "--num-envs", "4", "--hidden", "16,16", "--batch-size", "8", "--warmup-steps", "400",
        "--eval-every", "800", "--eval-episodes", "2", "--checkpoint-every", "800"]
 
 
-def cli(*args, wait=True):
-    command = [sys.executable, "-m", "cli", "train", "open", *args]
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "200"}
-    if wait:
-        return subprocess.run(command, capture_output=True, text=True, env=env, cwd=ROOT)
-    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=ROOT)
-
-
-def rows_without_time(run_dir):
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    return [{k: v for k, v in row.items() if k != "wall_s"} for row in rows]
+cli = train_cli
 
 
 def snapshot(run_dir):

@@ -1,0 +1,83 @@
+"""The emergence study's table: how reliably a setting solves the spiral, read off group directories.
+
+    python benchmarks/study.py DIR [DIR ...]
+
+Each DIR is a group directory (``sgcrl-mini train spiral --seeds 0-9 --out DIR``) or a run directory. For each:
+the seeds solved (an evaluation with success >= 0.9) with the 95 % Wilson interval, the seeds whose last
+evaluation is >= 0.9 too ("stays solved"), the median env steps to the first evaluation >= 0.9 and to the first
+successful training episode (seeds that never got there count as slowest; the median is '-' where fewer than
+half got there), the median first-success episode, and the median cells visited at 1M, 2M, 4M env steps and
+at the end. Env steps, not wall time, compare settings: the seeds of a group share one wall clock.
+"""
+
+import csv
+import json
+import statistics
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parents[1]))
+from analysis import wilson_interval  # noqa: E402
+
+
+def seed_dirs(path: Path) -> list[Path]:
+    if (path / "group.json").exists():
+        plan = json.loads((path / "group.json").read_text())
+        return [path / f"seed{seed}" for seed in plan["seeds"]]
+    return [path]
+
+
+def seed_facts(run_dir: Path) -> dict:
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    with open(run_dir / "episodes.csv", newline="") as f:
+        first = next((e for e in csv.DictReader(f) if e["single_goal_success"] == "1"), None)
+    solved = next((r for r in rows if r["eval/success"] >= 0.9), None)
+
+    def cells_at(env_steps: int):
+        row = next((r for r in rows if r["env_steps"] >= env_steps), None)
+        return None if row is None else row["train/cells_visited"]
+
+    return {"seed": json.loads((run_dir / "config.json").read_text())["seed"],
+            "env_steps": rows[-1]["env_steps"],
+            "solved_at": None if solved is None else solved["env_steps"],
+            "stays_solved": rows[-1]["eval/success"] >= 0.9,
+            "first_success_episode": None if first is None else int(first["episode"]),
+            "first_success_env_steps": None if first is None else int(first["env_steps"]),
+            "cells": {m: cells_at(m * 1_000_000) for m in (1, 2, 4)} | {"end": rows[-1]["train/cells_visited"]},
+            "closest": rows[-1]["train/closest_goal_distance_cells"]}
+
+
+def median_or_dash(values: list, count: int) -> str:
+    """Median with missing values counted as slowest; '-' when fewer than half the seeds have a value."""
+    if 2 * len(values) <= count:
+        return "-"
+    return f"{statistics.median(sorted(values) + [float('inf')] * (count - len(values))):,.0f}"
+
+
+def main(paths: list[str]) -> None:
+    header = ("setting", "solved", "95% interval", "stays solved", "median env steps to eval>=0.9",
+              "median first-success episode", "median cells 1M/2M/4M/end")
+    print(" | ".join(header))
+    print(" | ".join("---" for _ in header))
+    for path in map(Path, paths):
+        facts = [seed_facts(d) for d in seed_dirs(path) if (d / "metrics.jsonl").exists()]
+        n = len(facts)
+        solved = [f for f in facts if f["solved_at"] is not None]
+        low, high = wilson_interval(len(solved), n)
+        cells = "/".join(median_or_dash([f["cells"][k] for f in facts if f["cells"][k] is not None], n)
+                         for k in (1, 2, 4, "end"))
+        print(" | ".join([path.name, f"{len(solved)}/{n}", f"{low:.2f}-{high:.2f}",
+                          f"{sum(f['stays_solved'] for f in facts)}/{n}",
+                          median_or_dash([f["solved_at"] for f in solved], n),
+                          median_or_dash([f["first_success_episode"] for f in facts
+                                          if f["first_success_episode"] is not None], n), cells]))
+    for path in map(Path, paths):
+        for d in seed_dirs(path):
+            if (d / "metrics.jsonl").exists():
+                print(path.name, json.dumps(seed_facts(d)), file=sys.stderr)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) < 2:
+        sys.exit(__doc__)
+    main(sys.argv[1:])
