@@ -44,7 +44,7 @@ class App(typer.Typer):
 
 
 app = App(help="Single-goal contrastive RL: explore from one hard goal, no reward, no curriculum.",
-          add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False)
+          add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, rich_markup_mode=None)
 
 
 def fail(message: str) -> None:

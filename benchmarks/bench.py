@@ -134,6 +134,28 @@ def bench_env(repeats, steps=200):
     return results
 
 
+def bench_groups(repeats, sizes=(1, 2, 5, 10, 20), calls=10, critic="inner"):
+    """Seed-updates/s of ``train_steps_group`` (50 fused updates per call) for groups of G seeds of the default
+    config in one process: what batching seeds buys one core, updates only."""
+    config = sm.make_config("default", critic=critic)
+    task = tasks.get_task(config.task)
+    results = {}
+    for size in sizes:
+        buffer = sm.stack_seeds([filled_buffer(task, config, seed=g) for g in range(size)])
+        state = sm.stack_seeds([sm.init_train_state(jax.random.key(g), config, 2, 2) for g in range(size)])
+        keys = jax.random.split(jax.random.key(1), size)
+
+        def run():
+            s = state
+            for _ in range(calls):
+                s, _ = sm.train_steps_group(s, buffer, keys, config, 50)
+            jax.block_until_ready(s)
+
+        run()
+        results[f"seed_updates_per_s_group_of_{size}"] = round(size * calls * 50 / timed(run, repeats))
+    return results
+
+
 def bench_sawyer(repeats, steps=150):
     """Env steps/s of each Sawyer task with random actions: one env, and N envs stepped in a loop."""
     return {f"{name}_{n}_envs": random_action_rate(tasks.get_task(name), n, steps, repeats)
@@ -142,7 +164,8 @@ def bench_sawyer(repeats, steps=150):
 
 def main():
     parser = argparse.ArgumentParser()
-    parser.add_argument("what", choices=["update", "env", "sawyer"])
+    parser.add_argument("what", choices=["update", "env", "sawyer", "groups"])
+    parser.add_argument("--critic", default="inner")
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     if args.what == "update":
@@ -153,6 +176,8 @@ def main():
         for row in rows:
             row["fraction_of_matmul_rate"] = round(row["gflops_fused"] / peak, 3)
         print(json.dumps({"matmul_2048_gflops": round(peak, 1), "updates": rows}, indent=1))
+    elif args.what == "groups":
+        print(json.dumps(bench_groups(args.repeats, critic=args.critic), indent=1))
     elif args.what == "env":
         print(json.dumps(bench_env(args.repeats), indent=1))
     else:
