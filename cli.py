@@ -136,6 +136,9 @@ def train(
     actor_lag: Optional[int] = typer.Option(None, min=0, help="Emulated asynchronous actors: env i collects with "
                                                               "the policy of i mod (LAG + 1) rounds ago. [0]"),
     hidden: Optional[str] = typer.Option(None, help="Hidden layer sizes, e.g. 256,256. [preset's]"),
+    refresh_every: Optional[int] = typer.Option(None, min=0, help="Env steps of an episode between updates, so "
+                                                                  "that successive policies drive one episode; "
+                                                                  "0 = whole episodes. [0]"),
     eval_every: Optional[int] = typer.Option(None, min=1, help="Evaluate every this many env steps. [10000]"),
     eval_episodes: Optional[int] = typer.Option(None, min=1, help="Episodes per evaluation. [10]"),
     warmup_steps: Optional[int] = typer.Option(None, min=0, help="Uniform-random transitions before updates. "
@@ -163,7 +166,7 @@ def train(
     options = dict(task=task, seed=seed, env_steps=steps, explore=explore, actor_goals=actor_goals,
                    critic=critic, entropy=entropy, updates_per_env_step=updates_per_env_step,
                    batch_size=batch_size, batches=batches, num_envs=num_envs, actor_lag=actor_lag,
-                   hidden=parse_hidden(hidden),
+                   hidden=parse_hidden(hidden), refresh_every=refresh_every,
                    eval_every=eval_every, eval_episodes=eval_episodes, warmup_steps=warmup_steps,
                    checkpoint_every=checkpoint_every)
     if resume and force:

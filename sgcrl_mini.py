@@ -75,6 +75,9 @@ class Config:
     buffer_steps: int = _param(1_000_000, "Replay capacity in transitions (whole episodes, FIFO).")
     updates_per_env_step: float = _param(1.0, "Gradient updates per environment step (the replay ratio).")
     updates_per_call: int = _param(50, "Updates fused into one jitted call with lax.scan (speed only).")
+    refresh_every: int = _param(0, "Env steps of an episode between the learner's updates, so that successive "
+                                   "policies drive one episode (the release's actors refresh every step); "
+                                   "0 = collect whole episodes, then update.")
     eval_every: int = _param(10_000, "Evaluate the deterministic policy on s* every this many env steps.")
     eval_episodes: int = _param(10, "Episodes per evaluation.")
     checkpoint_every: int = _param(100_000, "Write a checkpoint every this many env steps (and at the end).")
@@ -94,6 +97,10 @@ class Config:
                 raise ValueError(f"{name} must be a positive integer; got {value!r}")
         if not self.hidden or any(not isinstance(h, int) or h <= 0 for h in self.hidden):
             raise ValueError(f"hidden must be positive integers; got {self.hidden!r}")
+        if isinstance(self.refresh_every, bool) or not isinstance(self.refresh_every, int) or \
+                not 0 <= self.refresh_every <= task.episode_length:
+            raise ValueError(f"refresh_every must be an integer in [0, {task.episode_length}] (the episode length); "
+                             f"got {self.refresh_every!r}")
         if self.warmup_steps < 0:
             raise ValueError(f"warmup_steps must be >= 0; got {self.warmup_steps!r}")
         if not isinstance(self.actor_lag, int) or not 0 <= self.actor_lag < self.num_envs:
@@ -619,28 +626,42 @@ def shard_seeds(tree: Any) -> Any:
 
 
 def collect_round(envs: list[tasks.Envs], mode: str, multi_goal: bool, policies: tuple[Params, ...] = (),
-                  keys: jax.Array | None = None, action_rngs: list[np.random.Generator] | None = None
+                  keys: jax.Array | None = None, action_rngs: list[np.random.Generator] | None = None,
+                  refresh: Callable[[], tuple[Params, ...]] | None = None, refresh_every: int = 0
                   ) -> list[Episodes]:
     """One round of episodes for every seed of a group: one episode in each of a seed's envs, commanded with
     s* unless ``multi_goal`` (Alg. 1, line 3). ``envs[g]`` are seed g's environments.
 
     ``mode``: 'warmup' (uniform random actions from ``action_rngs[g]``), 'sample' (env i of seed g samples
     from ``policies[i % n][g]`` with the step-t key ``fold_in(split(keys[g], T)[t], i % n)``) or 'greedy'
-    (``policies[0]``'s tanh(mean), for evaluation). A point maze runs the whole round of the whole group in one
-    jitted call; a simulator (the Sawyer tasks) steps from Python, seed after seed. Both give the same
-    episodes, as a test checks."""
+    (``policies[0]``'s tanh(mean), for evaluation). With ``refresh``, before every step t that is a positive
+    multiple of ``refresh_every`` the policies are replaced by ``refresh()`` (the learner's updates in
+    between), so that an episode is driven by successive policies, as the release's actors are. A point maze
+    runs each stretch of the round of the whole group in one jitted call; a simulator (the Sawyer tasks) steps
+    from Python, seed after seed. Both give the same episodes, as a test checks."""
     task = envs[0].task
     T, A = task.episode_length, task.action_dim
+    stretch = refresh_every if refresh is not None and refresh_every else T
     if mode == "sample":
         step_keys = jax.vmap(lambda k: jax.random.split(k, T))(keys)  # (G, T)
     if not isinstance(envs[0], tasks.PointMaze):
+        current = {"policies": policies}
+
         def act(g: int) -> Callable:
             if mode == "warmup":
                 return lambda s, goal, t: action_rngs[g].uniform(-1.0, 1.0, size=(len(s), A))
-            own = [seed_slice(p, g) for p in policies]
             if mode == "greedy":
-                return lambda s, goal, t: np.asarray(policy_greedy(own[0], s, goal))
-            return partial(lagged_actions, own, step_keys[g])
+                own = seed_slice(policies[0], g)
+                return lambda s, goal, t: np.asarray(policy_greedy(own, s, goal))
+
+            def sampled(s, goal, t):
+                if t and t % stretch == 0 and g == 0:
+                    current["policies"] = refresh()
+                own = [seed_slice(p, g) for p in current["policies"]]
+                return lagged_actions(own, step_keys[g], s, goal, t)
+            return sampled
+        if refresh is not None and len(envs) > 1:
+            raise ValueError("refresh_every on a simulator task runs groups of one seed")
         return [collect_episodes(seed_envs, act(g), multi_goal) for g, seed_envs in enumerate(envs)]
 
     resets = [seed_envs.reset(multi_goal=multi_goal) for seed_envs in envs]
@@ -648,16 +669,27 @@ def collect_round(envs: list[tasks.Envs], mode: str, multi_goal: bool, policies:
     if mode == "warmup":  # the same numbers, in the same order, as T draws of one step's actions
         actions = np.stack([rng.uniform(-1.0, 1.0, size=(T, e.num_envs, A)) for rng, e in zip(action_rngs, envs)])
     noise = np.stack([seed_envs.draw_noise(T) for seed_envs in envs])
-    walls = jnp.asarray(envs[0].walls)
-    with jax.enable_x64(True):  # the maze steps in float64, as in PointMaze.step; the policy in float32
-        if mode == "warmup":
-            states, _ = rollout_given(actions, walls, start, noise)
-        elif mode == "greedy":
-            states, actions = rollout_greedy(policies[0], walls, start, goals.astype(np.float32), noise)
-        else:
-            states, actions = rollout_sampled(tuple(policies), walls, start, goals.astype(np.float32), step_keys,
-                                              noise)
-    return [maze_episodes(seed_envs, s, g, states[i], actions[i])
+    walls, goals32 = jnp.asarray(envs[0].walls), goals.astype(np.float32)
+    states, actions_taken, now = [], [], start
+    for t0 in range(0, T, stretch):
+        t1 = min(t0 + stretch, T)
+        if t0 and mode == "sample":
+            policies = refresh()
+        with jax.enable_x64(True):  # the maze steps in float64, as in PointMaze.step; the policy in float32
+            if mode == "warmup":
+                part, _ = rollout_given(actions[:, t0:t1], walls, now, noise[:, t0:t1])
+                part_actions = actions[:, t0:t1]
+            elif mode == "greedy":
+                part, part_actions = rollout_greedy(policies[0], walls, now, goals32, noise[:, t0:t1])
+            else:
+                part, part_actions = rollout_sampled(tuple(policies), walls, now, goals32, step_keys[:, t0:t1],
+                                                     noise[:, t0:t1])
+        part = np.asarray(part, np.float64)  # (G, t1 - t0, N, 2)
+        states.append(part)
+        actions_taken.append(np.asarray(part_actions))
+        now = part[:, -1]
+    states, actions_taken = np.concatenate(states, axis=1), np.concatenate(actions_taken, axis=1)
+    return [maze_episodes(seed_envs, s, g, states[i], actions_taken[i])
             for i, (seed_envs, (s, g)) in enumerate(zip(envs, resets))]
 
 
@@ -921,18 +953,61 @@ def train_group(configs: list[Config], run_dirs: list[Path | str],
             run.logs.close()
 
 
+class Learner:
+    """The group's learner (Alg. 1, line 4): train states, buffers, JAX keys and the lagged policies, each with a
+    leading seed axis. ``catch_up(env_steps)`` does the updates that many newly collected env steps pay for."""
+
+    def __init__(self, config: Config, runs: list[SeedRun], arrays: dict):
+        self.config, self.runs = config, runs
+        self.state, self.buffer = arrays["train_state"], arrays["buffer"]
+        self.lagged_policies = arrays["lagged_policies"]  # newest first: env i collects with [i % n]
+        self.keys = jax.vmap(jax.random.wrap_key_data)(arrays["key"])
+        self.debt = runs[0].counters.update_debt
+        self.seconds = 0.0
+
+    def next_keys(self) -> jax.Array:
+        self.keys, keys = split_keys(self.keys)
+        return keys
+
+    def add(self, rounds: list[Episodes]) -> None:
+        self.buffer = add_episodes_group(self.buffer, *(
+            jnp.asarray(np.stack([getattr(r, name) for r in rounds]), jnp.float32)
+            for name in ("observations", "actions", "commanded_goals")))
+
+    def catch_up(self, env_steps: int) -> tuple[Params, ...]:
+        """``updates_per_env_step`` updates per env step, in fused calls of ``updates_per_call`` (the remainder
+        carries over); then the newest policy joins the lagged ones. Returns the policies to collect with."""
+        tick, config = time.perf_counter(), self.config
+        self.debt += env_steps * config.updates_per_env_step
+        while self.debt >= config.updates_per_call:
+            self.state, metrics = train_steps_group(self.state, self.buffer, self.next_keys(), config,
+                                                    config.updates_per_call)
+            metrics = jax.device_get(metrics)
+            for g, run in enumerate(self.runs):
+                run.record_updates(config.updates_per_call, {k: v[g] for k, v in metrics.items()})
+            self.debt -= config.updates_per_call
+        for run in self.runs:
+            run.counters.update_debt = self.debt
+        self.lagged_policies = [self.state.policy_params] + self.lagged_policies[:-1]
+        self.seconds += time.perf_counter() - tick
+        return tuple(self.lagged_policies)
+
+    def arrays(self, g: int) -> dict:
+        """Seed g's arrays, as its checkpoint holds them."""
+        return seed_slice({"train_state": self.state, "lagged_policies": self.lagged_policies,
+                           "buffer": self.buffer, "key": jax.random.key_data(self.keys)}, g)
+
+
 def run_group(config: Config, runs: list[SeedRun], on_progress, should_stop) -> list[dict]:
     lead = runs[0].counters  # the schedule (env steps, updates, next evaluation, ...) is every seed's
     if any(run.counters.env_steps != lead.env_steps for run in runs):
         raise ValueError("the checkpoints of a group stand at different env steps; resume its seeds one by one")
-    arrays = shard_seeds(stack_seeds([run.arrays for run in runs]))
+    learner = Learner(config, runs, shard_seeds(stack_seeds([run.arrays for run in runs])))
     for run in runs:
         del run.arrays
-    state, buffer, lagged_policies = arrays["train_state"], arrays["buffer"], arrays["lagged_policies"]
-    keys = jax.vmap(jax.random.wrap_key_data)(arrays["key"])
     envs, eval_envs = [run.envs for run in runs], [run.eval_envs for run in runs]
     multi_goal = config.explore == "multi"
-    steps_per_round = config.num_envs * runs[0].task.episode_length
+    stretch = config.refresh_every or runs[0].task.episode_length  # env steps per env between updates
     timings = dict(lead.timings)
     start = time.perf_counter() - lead.wall_s
 
@@ -940,41 +1015,34 @@ def run_group(config: Config, runs: list[SeedRun], on_progress, should_stop) -> 
         timings[phase] += time.perf_counter() - tick
 
     while lead.env_steps < config.env_steps:
-        # Collect: one episode per env, commanded with s* (Alg. 1, line 3).
-        tick = time.perf_counter()
-        if lead.env_steps < config.warmup_steps:
+        # Collect: one episode per env, commanded with s* (Alg. 1, line 3); with refresh_every, the learner
+        # catches up between stretches of the episodes (they enter the buffer when whole).
+        tick, learned = time.perf_counter(), learner.seconds  # the learner's time is the update's, not collection's
+        warmup_round = lead.env_steps < config.warmup_steps
+        if warmup_round:
             rounds = collect_round(envs, "warmup", multi_goal, action_rngs=[run.action_rng for run in runs])
         else:
-            keys, round_keys = split_keys(keys)
-            rounds = collect_round(envs, "sample", multi_goal, tuple(lagged_policies), round_keys)
-        buffer = add_episodes_group(buffer, *(jnp.asarray(np.stack([getattr(r, name) for r in rounds]), jnp.float32)
-                                              for name in ("observations", "actions", "commanded_goals")))
-        clocked("collect", tick)
+            rounds = collect_round(envs, "sample", multi_goal, tuple(learner.lagged_policies), learner.next_keys(),
+                                   refresh=lambda: learner.catch_up(stretch * config.num_envs),
+                                   refresh_every=config.refresh_every)
+        learner.add(rounds)
+        timings["collect"] += time.perf_counter() - tick - (learner.seconds - learned)
         tick = time.perf_counter()
         for run, batch in zip(runs, rounds):
             run.record_round(batch)
         clocked("log", tick)
 
-        # Update (Alg. 1, line 4).
-        tick = time.perf_counter()
+        # Update (Alg. 1, line 4): what the round's steps not yet paid for pay for (all of a warm-up round's).
         if lead.env_steps >= config.warmup_steps:
-            debt = lead.update_debt + steps_per_round * config.updates_per_env_step
-            while debt >= config.updates_per_call:
-                keys, update_keys = split_keys(keys)
-                state, metrics = train_steps_group(state, buffer, update_keys, config, config.updates_per_call)
-                metrics = jax.device_get(metrics)
-                for g, run in enumerate(runs):
-                    run.record_updates(config.updates_per_call, {k: v[g] for k, v in metrics.items()})
-                debt -= config.updates_per_call
-            for run in runs:
-                run.counters.update_debt = debt
-        lagged_policies = [state.policy_params] + lagged_policies[:-1]
-        clocked("update", tick)
+            T = runs[0].task.episode_length
+            unpaid = T if warmup_round else T - (T - 1) // stretch * stretch
+            learner.catch_up(unpaid * config.num_envs)
+        timings["update"] += learner.seconds - learned
 
         finished = lead.env_steps >= config.env_steps
         if lead.env_steps >= lead.next_eval or finished:
             tick = time.perf_counter()
-            evaluations = collect_round(eval_envs, "greedy", False, (state.policy_params,))
+            evaluations = collect_round(eval_envs, "greedy", False, (learner.state.policy_params,))
             clocked("evaluate", tick)
             tick = time.perf_counter()
             for run, episodes in zip(runs, evaluations):
@@ -989,9 +1057,7 @@ def run_group(config: Config, runs: list[SeedRun], on_progress, should_stop) -> 
             for g, run in enumerate(runs):
                 if due:
                     run.counters.next_checkpoint += config.checkpoint_every
-                run.checkpoint(seed_slice({"train_state": state, "lagged_policies": lagged_policies,
-                                           "buffer": buffer, "key": jax.random.key_data(keys)}, g),
-                               timings, time.perf_counter() - start)
+                run.checkpoint(learner.arrays(g), timings, time.perf_counter() - start)
             clocked("log", tick)
 
         if on_progress is not None:

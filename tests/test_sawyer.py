@@ -182,3 +182,17 @@ def test_sawyer_smoke_run_trains_evaluates_perturbs_and_renders(tmp_path):
 
     with Image.open(gif) as image:
         assert image.size == (240, 240) and image.n_frames == 150
+
+
+def test_sawyer_seeds_train_as_groups_of_one_each_identical_to_the_seed_alone(tmp_path):
+    """MuJoCo cannot be batched: --seeds runs one process per seed, and each is exactly the single run."""
+    args = ["--steps", "600", "--num-envs", "2", "--warmup-steps", "300", "--eval-every", "300",
+            "--eval-episodes", "1", "--hidden", "16,16", "--batch-size", "32"]
+    grouped = cli("train", "sawyer-peg", "--seeds", "0-1", "--jobs", "2", "--out", str(tmp_path / "group"), *args)
+    assert grouped.returncode == 0, grouped.stderr
+    assert json.loads((tmp_path / "group" / "group.json").read_text())["groups"] == [[0], [1]]
+    alone = cli("train", "sawyer-peg", "--seed", "1", "--out", str(tmp_path / "alone"), *args)
+    assert alone.returncode == 0, alone.stderr
+    for log in ("episodes.csv", "trajectories.jsonl"):
+        assert (tmp_path / "group" / "seed1" / log).read_text() == (tmp_path / "alone" / log).read_text()
+    assert (tmp_path / "group" / "seed0" / "episodes.csv").read_text() != (tmp_path / "alone" / "episodes.csv").read_text()

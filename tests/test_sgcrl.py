@@ -118,6 +118,40 @@ def test_a_groups_maze_round_in_one_jit_gives_the_episodes_of_the_python_loop(mo
     assert not np.array_equal(fused[0].observations, fused[1].observations)  # each seed is its own
 
 
+def test_refresh_every_drives_one_episode_with_successive_policies():
+    """refresh_every = 40 of a 100-step episode: the policy is replaced before steps 40 and 80, as the learner's
+    updates would replace it; the fused round equals stepping with that schedule of policies from Python."""
+    import tasks
+    from functools import partial
+
+    task = tasks.get_task("spiral")
+    config = small_config()
+    schedule = [sm.init_train_state(jax.random.key(s), config, 2, 2).policy_params for s in (1, 2, 3)]
+    handed = iter([(sm.stack_seeds([p]),) for p in schedule[1:]])
+    keys = jax.random.split(KEY, 1)
+    fused = sm.collect_round([task.make_envs(6, 3)], "sample", False, (sm.stack_seeds([schedule[0]]),), keys,
+                             refresh=lambda: next(handed), refresh_every=40)[0]
+    step_keys = jax.random.split(keys[0], task.episode_length)
+    act = lambda s, g, t: sm.lagged_actions([schedule[t // 40]], step_keys, s, g, t)  # noqa: E731
+    loop = sm.collect_episodes(task.make_envs(6, 3), act, multi_goal=False)
+    for name in sm.Episodes._fields:
+        assert np.array_equal(getattr(fused, name), getattr(loop, name)), name
+    unrefreshed = sm.collect_round([task.make_envs(6, 3)], "sample", False, (sm.stack_seeds([schedule[0]]),), keys)[0]
+    assert np.array_equal(unrefreshed.actions[:, :40], fused.actions[:, :40])
+    assert not np.array_equal(unrefreshed.actions[:, 40:], fused.actions[:, 40:])
+
+
+def test_refresh_every_updates_within_the_episode_and_pays_the_same_updates(tmp_path):
+    base = small_config(task="open", env_steps=2_400, num_envs=4, warmup_steps=400, eval_every=400,
+                        eval_episodes=2, updates_per_env_step=1.0, updates_per_call=10)
+    whole = sm.train(base, tmp_path / "whole")
+    refreshed = sm.train(dataclasses.replace(base, refresh_every=10), tmp_path / "refreshed")
+    assert whole["updates"] == refreshed["updates"] == 2_200  # from the warm-up's last round on
+    assert whole["final_metrics"] != refreshed["final_metrics"]  # the episodes saw other policies
+    with pytest.raises(ValueError, match=r"refresh_every must be an integer in \[0, 50\]"):
+        dataclasses.replace(base, refresh_every=51)
+
+
 def test_buffer_is_fifo_over_whole_episodes():
     buffer = make_buffer(num_episodes=5)
     assert int(buffer.size) == 5

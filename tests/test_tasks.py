@@ -43,7 +43,7 @@ def test_a_move_into_a_wall_leaves_that_coordinate_unchanged_and_the_other_slide
     envs = spiral_envs()
     envs.states = np.array([[1.05, 1.5]])  # cell (1, 1); row 0 above it is all wall
     states, _ = envs.step(np.array([[-1.0, 0.5]]))
-    assert states[0, 0] == np.float32(1.05)  # unchanged (the dynamics run in float32, as the buffer stores states)
+    assert states[0, 0] == 1.05  # unchanged, to the last bit of its float64
     assert states[0, 1] == pytest.approx(2.0, abs=0.05)  # col slides along the wall by 0.5
 
 
