@@ -64,8 +64,8 @@ def seeds_label(seeds: list[int]) -> str:
 
 def default_group_size(num_seeds: int, workers: int) -> int:
     """Seeds per group: all of them on an accelerator, which wants the widest batch; on a CPU enough to give
-    every worker a group, at most 5, since the throughput of one core stops growing at about two seeds
-    (BENCHMARKS.md) and smaller groups keep every core busy."""
+    every worker a group, at most 5, since one core's update throughput grows only 1.4x at two seeds and
+    1.7x at ten (BENCHMARKS.md, section 9) and smaller groups keep every core busy."""
     import jax
 
     if jax.default_backend() != "cpu":
