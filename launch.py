@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import os
 import signal
-import time
 from pathlib import Path
 from typing import Callable, NamedTuple
 
@@ -194,10 +193,13 @@ def run_jobs_on_ray(jobs: list[Job], workers: int, watch, stopping) -> None:
     while pending:
         done, pending = ray.wait(pending, num_returns=1, timeout=1.0)
         for ref in done:
-            ray.get(ref)
+            try:
+                ray.get(ref)
+            except (ray.exceptions.TaskCancelledError, ray.exceptions.RayTaskError):
+                if not cancelled:
+                    raise
         if stopping() and not cancelled:
             for ref in pending:
-                ray.cancel(ref)  # a running group gets SIGINT: it checkpoints at the end of its round
+                ray.cancel(ref)  # its group keeps its last periodic checkpoint; --resume goes on from there
             cancelled = True
         watch()
-        time.sleep(0.0)
