@@ -126,8 +126,8 @@ def train(
                                                          "'single' = s*. [default: mixed]"),
     critic: Optional[str] = typer.Option(None, help="'inner' = φ(s,a)·ψ(g); 'monolithic' = the Q(s,a,g) "
                                                     "ablation. [default: inner]"),
-    entropy: Optional[str] = typer.Option(None, help="'off' = α = 0 as released; 'adaptive' = target entropy 0. "
-                                                     "[preset's]"),
+    entropy: Optional[str] = typer.Option(None, help="'off' = α = 0 as released; 'adaptive' = target entropy 0; "
+                                                     "'fixed' = α = 1. [preset's]"),
     updates_per_env_step: Optional[float] = typer.Option(None, help="Gradient updates per env step. [preset's]"),
     batch_size: Optional[int] = typer.Option(None, min=2, help="Minibatch size B. [preset's]"),
     batches: Optional[str] = typer.Option(None, help="'iid' rows, or 'episodes': each fused call walks B episodes "

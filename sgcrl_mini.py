@@ -44,7 +44,7 @@ def _param(default: Any, help: str) -> Any:
 CRITICS = ("inner", "monolithic")
 EXPLORE_MODES = ("single", "multi")
 ACTOR_GOALS = ("mixed", "single")
-ENTROPY_MODES = ("off", "adaptive")
+ENTROPY_MODES = ("off", "adaptive", "fixed")
 BATCH_MODES = ("iid", "episodes")
 
 
@@ -61,7 +61,8 @@ class Config:
     explore: str = _param("single", "Goal of each exploration episode: 'single' = s* (SGCRL), 'multi' = sampled.")
     actor_goals: str = _param("mixed", "Actor-loss goals: 'mixed' = half future, half rolled; 'single' = s*.")
     critic: str = _param("inner", "Critic: 'inner' = φ(s,a)·ψ(g); 'monolithic' = one MLP Q(s,a,g).")
-    entropy: str = _param("off", "Entropy coefficient α: 'off' = 0 as released; 'adaptive' = target entropy 0.")
+    entropy: str = _param("off", "Entropy coefficient α: 'off' = 0 as released; 'adaptive' = target entropy 0 "
+                                 "(the paper's text); 'fixed' = 1 (log α = 0, as the release's comment reads).")
     batch_size: int = _param(256, "Minibatch size B: rows of the B×B logits matrix.")
     batches: str = _param("iid", "Rows of a batch: 'iid' = each its own episode and time; 'episodes' = each "
                                  "fused call walks B episodes through consecutive times, as the release does.")
@@ -381,7 +382,7 @@ def actor_loss(policy_params: Params, critic_params: Params, log_alpha: jax.Arra
     states, goals = actor_goals(batch, config)
     actions, log_prob = sample_action(policy_params, states, goals, key)
     values = critic_value(critic_params, states, actions, goals)
-    alpha = jnp.exp(log_alpha) if config.entropy == "adaptive" else 0.0
+    alpha = 0.0 if config.entropy == "off" else jnp.exp(log_alpha)
     loss = jnp.mean(alpha * log_prob - values)
     mean, std = policy_gaussian(policy_params, states, goals)
     metrics = {"actor_loss": loss, "entropy": -jnp.mean(log_prob), "policy_std": jnp.mean(std),
@@ -418,7 +419,7 @@ def init_train_state(key: jax.Array, config: Config, obs_dim: int, action_dim: i
     optimizer = make_optimizer(config)
     critic_params = init_critic(key_critic, config, obs_dim, action_dim)
     policy_params = init_policy(key_policy, config, obs_dim, action_dim)
-    log_alpha = jnp.zeros(())  # α = 1 at the start of the adaptive option; unused when entropy is 'off'
+    log_alpha = jnp.zeros(())  # α = 1: where the adaptive option starts and the fixed option stays
     return TrainState(critic_params, policy_params, log_alpha,
                       optimizer.init(critic_params), optimizer.init(policy_params), optimizer.init(log_alpha))
 
@@ -446,7 +447,7 @@ def update(state: TrainState, batch: Batch, key: jax.Array, config: Config) -> t
         policy_opt_state=policy_opt_state,
         alpha_opt_state=alpha_opt_state,
     )
-    alpha = jnp.exp(state.log_alpha) if config.entropy == "adaptive" else jnp.zeros(())
+    alpha = jnp.zeros(()) if config.entropy == "off" else jnp.exp(state.log_alpha)
     return new_state, {**critic_metrics, **actor_metrics, "alpha": alpha}
 
 

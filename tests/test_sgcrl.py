@@ -284,6 +284,19 @@ def test_adaptive_alpha_moves_the_entropy_toward_target_zero(std_bias, direction
     assert np.sign(float(new_state.log_alpha) - float(state.log_alpha)) == direction
 
 
+def test_fixed_entropy_holds_alpha_at_one_and_charges_log_prob():
+    config, off = small_config(entropy="fixed"), small_config()
+    state = sm.init_train_state(KEY, config, 2, 2)
+    batch = random_batch()
+    new_state, metrics = sm.update(state, batch, KEY, config)
+    assert float(metrics["alpha"]) == 1.0 and float(new_state.log_alpha) == 0.0
+    # The same batch and key: the loss differs from α = 0 by exactly mean log π = -entropy.
+    loss_fixed, aux = sm.actor_loss(state.policy_params, state.critic_params, state.log_alpha, batch, KEY, config)
+    loss_off, _ = sm.actor_loss(state.policy_params, state.critic_params, state.log_alpha, batch, KEY, off)
+    assert float(loss_fixed - loss_off) == pytest.approx(-float(aux["entropy"]), rel=1e-5)
+    assert abs(float(aux["entropy"])) > 0.1
+
+
 @pytest.mark.parametrize("mean_bias,saturated", [(0.0, 0.0), (7.0, 1.0), (-7.0, 1.0)])
 def test_policy_saturation_counts_rows_whose_pre_tanh_mean_is_past_five(mean_bias, saturated):
     config = small_config()
