@@ -7,7 +7,11 @@ fraction whose pre-tanh mean exceeds 5 or 9 in magnitude on some action dimensio
 (the factor every actor gradient passes through) and the median std; (2) how far it can go: the greedy
 policy, started at the task's fixed start and commanded with the centre of the cell k steps along the maze
 from the start (k = 2, 4, ..., and s* itself), over 10 episodes: success, and the median cell it ends in
-(as maze steps from the start).
+(as maze steps from the start); (3) where exploration stands: the frontier (the visited cell farthest along
+the maze), and the critic's map of s*, f(c, tanh(mean π(c, s*)), s*) over every free-cell centre c — the cell
+it ranks first among the visited cells and among all, with their depth along the maze and their straight-line
+distance to s*: a run parked where the map peaks on a visited cell that is not the frontier is held there by
+its critic, not by its policy.
 """
 
 import json
@@ -56,17 +60,40 @@ def reach(policy_params, task, episodes: int = 10) -> str:
     return "  ".join(out)
 
 
+def frontier(arrays, task) -> str:
+    from_start = tasks.maze_distances(task.walls, tuple(int(x) for x in task.start))
+    free = tasks.free_cells(task.walls)
+    visited = np.asarray(arrays["visited"]).reshape(task.walls.shape)[free[:, 0], free[:, 1]]
+    depth = from_start[free[:, 0], free[:, 1]]
+    state = arrays["train_state"]
+    centres = jnp.asarray(free + 0.5, jnp.float32)
+    goals = jnp.tile(jnp.asarray(task.single_goal, jnp.float32), (len(free), 1))
+    actions = sm.greedy_action(state.policy_params, centres, goals)
+    value = np.asarray(sm.critic_value(state.critic_params, centres, actions, goals))
+
+    def describe(i):
+        straight = np.linalg.norm(free[i] + 0.5 - task.single_goal)
+        return f"cell {tuple(int(x) for x in free[i])} (depth {depth[i]}, {straight:.1f} from s*, value {value[i]:.2f})"
+
+    seen = np.flatnonzero(visited)
+    edge = seen[np.argmax(depth[seen])]
+    return (f"{len(seen)} cells visited, frontier {describe(edge)}; map peaks on the visited "
+            f"{describe(seen[np.argmax(value[seen])])}, over all cells on {describe(int(np.argmax(value)))}")
+
+
 def main():
     for name in sys.argv[1:]:
         run = Path(name)
         config = sm.Config.from_json(json.loads((run / "config.json").read_text()))
         task = tasks.get_task(config.task)
-        template = {"train_state": sm.init_train_state(jax.random.key(0), config, task.obs_dim, task.action_dim)}
+        template = {"train_state": sm.init_train_state(jax.random.key(0), config, task.obs_dim, task.action_dim),
+                    "visited": jnp.zeros(task.num_cells, bool)}
         arrays, meta = rundir.load_checkpoint(run, template)
         policy = arrays["train_state"].policy_params
         print(f"{run} ({meta['counters']['updates']:,} updates, {meta['counters']['env_steps']:,} env steps)")
         print("  saturation:", saturation(policy, task))
         print("  reach from the start, by maze steps:", reach(policy, task))
+        print("  exploration:", frontier(arrays, task))
 
 
 if __name__ == "__main__":

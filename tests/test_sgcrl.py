@@ -67,6 +67,34 @@ def test_rows_can_be_fixed_to_given_episodes_and_times():
     assert np.all(np.asarray(batch.future_state)[:, 1] > np.asarray(t))
 
 
+def batches_of_fused_updates(monkeypatch, config, num_updates):
+    """The s_t of every row of every batch that ``train_steps``' fused updates train on, (updates, B, 2): the
+    update is replaced by one that records its batch (observation k of episode e is (e, k))."""
+    seen = []
+
+    def record(state, batch, key, config):
+        jax.debug.callback(lambda rows: seen.append(np.asarray(rows)), batch.state, ordered=True)
+        return state, {}
+
+    monkeypatch.setattr(sm, "update", record)
+    state = sm.init_train_state(KEY, config, 2, 2)
+    sm.train_steps.__wrapped__(state, make_buffer(), KEY, config, num_updates)  # traced anew: the patched update
+    return np.stack(seen)
+
+
+def test_episode_batches_walk_the_same_episodes_through_consecutive_times(monkeypatch):
+    rows = batches_of_fused_updates(monkeypatch, small_config(batches="episodes"), 12)
+    episode, t = rows[..., 0], rows[..., 1]
+    assert (episode == episode[0]).all() and len(np.unique(episode[0])) > 8  # the same B episodes throughout
+    assert np.array_equal(t, (t[0] + np.arange(12)[:, None]) % 10)  # one step later each update, wrapping at T
+
+
+def test_iid_batches_draw_fresh_episodes_and_times_for_every_update(monkeypatch):
+    rows = batches_of_fused_updates(monkeypatch, small_config(), 12)
+    assert not (rows[1:, :, 0] == rows[0, :, 0]).all(axis=1).any()
+    assert not (rows[1:, :, 1] == (rows[:-1, :, 1] + 1) % 10).all(axis=1).any()
+
+
 def test_episode_batches_train_like_iid_batches():
     config = small_config(batches="episodes")
     state = sm.init_train_state(KEY, config, 2, 2)
