@@ -114,6 +114,49 @@ def test_lagged_actors_act_with_the_policy_of_their_group():
 
 
 
+@pytest.mark.parametrize("explore", ["single", "multi"])
+def test_training_commands_s_star_in_every_episode_unless_explore_multi_and_evaluates_greedily(
+        tmp_path, monkeypatch, explore):
+    """Alg. 1 as run: which rounds ``run_group`` collects (and with which goals), and the goals its buffer holds."""
+    import tasks
+
+    calls, collect_round = [], sm.collect_round
+
+    def recorded(envs, mode, multi_goal, *args, **kwargs):
+        calls.append((mode, multi_goal, kwargs.get("refresh") is not None))
+        return collect_round(envs, mode, multi_goal, *args, **kwargs)
+
+    monkeypatch.setattr(sm, "collect_round", recorded)
+    config = sm.make_config("default", task="spiral", explore=explore, env_steps=2_400, num_envs=4, hidden=(16, 16),
+                            batch_size=8, warmup_steps=800, eval_every=800, eval_episodes=2)
+    sm.train(config, tmp_path)
+    multi = explore == "multi"
+    assert [c for c in calls if c[0] != "greedy"] == [("warmup", multi, False)] * 2 + [("sample", multi, True)] * 4
+    assert [c for c in calls if c[0] == "greedy"] == [("greedy", False, False)] * 3  # at 800, 1,600, 2,400
+
+    task = tasks.get_task("spiral")
+    capacity = config.buffer_steps // (task.episode_length + 1)
+    template = {"buffer": sm.init_buffer(capacity, task.episode_length, 2, 2)}
+    buffer = rundir.load_checkpoint(tmp_path, template)[0]["buffer"]
+    goals = np.asarray(buffer.commanded_goals[:int(buffer.size)])
+    assert len(goals) == 24
+    on_s_star = np.all(goals == task.single_goal.astype(np.float32), axis=1)
+    assert on_s_star.all() if not multi else not on_s_star[8:].any()
+
+
+def test_an_evaluation_round_acts_greedily_on_s_star():
+    import tasks
+
+    task = tasks.get_task("spiral")
+    policy = sm.init_train_state(KEY, small_config(), 2, 2).policy_params
+    (episodes,) = sm.collect_round([task.make_envs(5, 0)], "greedy", False, (sm.stack_seeds([policy]),))
+    assert np.array_equal(episodes.commanded_goals, np.tile(task.single_goal, (5, 1)))
+    for t in range(task.episode_length):
+        states = episodes.observations[:, t].astype(np.float32)
+        expected = sm.policy_greedy(policy, states, np.tile(task.single_goal, (5, 1)).astype(np.float32))
+        assert np.allclose(episodes.actions[:, t], expected, atol=1e-5), t
+
+
 @pytest.mark.parametrize("mode,multi_goal", [("sample", False), ("sample", True), ("greedy", False),
                                              ("warmup", False)])
 def test_a_groups_maze_round_in_one_jit_gives_the_episodes_of_the_python_loop(mode, multi_goal):
@@ -404,3 +447,24 @@ def test_checkpoint_of_another_network_size_is_refused(tmp_path):
     template = sm.init_train_state(KEY, small_config(hidden=(64, 64)), 2, 2)
     with pytest.raises(ValueError, match="has shape"):
         rundir.load_checkpoint(tmp_path, {"train_state": template})
+
+
+def test_the_default_preset_is_the_one_the_readme_documents_and_benchmarks_measured():
+    """Every value of PRESETS['default'] appears, in words, in the README's preset table (whose figures come
+    from BENCHMARKS.md): a default changed without its measurement and its documentation fails here."""
+    from pathlib import Path
+
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    row = next(line for line in readme.splitlines() if line.startswith("| `default` |"))
+    default = sm.PRESETS["default"]
+    words = {"hidden": f"{'-'.join(map(str, default['hidden']))} networks",
+             "batch_size": f"batch {default['batch_size']}",
+             "num_envs": f"{default['num_envs']} envs",
+             "updates_per_env_step": f"{default['updates_per_env_step']:g} updates per env step",
+             "entropy": {"adaptive": "adaptive α", "off": "α = 0", "fixed": "α = 1"}[default["entropy"]],
+             "env_steps": f"{default['env_steps'] / 1e6:g}M env steps",
+             "refresh_every": f"refresh every {default.get('refresh_every')} env steps",
+             "warmup_steps": f"{default.get('warmup_steps', 0) / 1e3:g}k warm-up transitions"}
+    assert set(default) <= set(words), set(default) - set(words)
+    for name in default:
+        assert words[name] in row, (name, words[name])
