@@ -26,6 +26,7 @@ import tasks
 spiral = tasks.get_task("spiral")
 print(spiral.description)
 print("free cells:", int((spiral.walls == 0).sum()))
+assert spiral.start == (5.0, 5.0) and spiral.goal == (10.0, 10.0) and spiral.episode_length == 100
 
 # %% [markdown]
 # The maze is one long corridor. Breadth-first search gives the shortest path in cells from the start's cell
@@ -34,6 +35,7 @@ print("free cells:", int((spiral.walls == 0).sum()))
 # %%
 distances = tasks.maze_distances(spiral.walls, (5, 5))
 print("shortest path from (5, 5) to (10, 10):", distances[10, 10], "cells")
+assert distances[10, 10] == 54 and np.hypot(10 - 5, 10 - 5) < 7.1  # 54 cells, about 7 as the crow flies
 
 fig, ax = plt.subplots(figsize=(5, 5))
 analysis.draw_maze(ax, spiral)
@@ -55,6 +57,7 @@ envs.reset()
 envs.states = np.array([[1.05, 1.5]])  # just below the top wall
 states, _ = envs.step(np.array([[-1.0, 0.5]]))  # up (into the wall) and right
 print("row stays at", states[0, 0], "; col slides from 1.5 to", round(states[0, 1], 3))
+assert states[0, 0] == 1.05 and abs(states[0, 1] - 2.0) < 0.05  # the wall stops axis 0; axis 1 slides on
 
 # %% [markdown]
 # ## A random policy essentially never gets there
@@ -78,6 +81,7 @@ for t in range(spiral.episode_length):
     closest = np.minimum(closest, goal_distance[cells])
 print(f"{RANDOM_EPISODES} random episodes: {reached.sum()} reached the goal; "
       f"the closest came {closest.min():.0f} cells from it (median {np.median(closest):.0f})")
+assert reached.sum() == 0 and np.median(closest) > 54 * 2 / 3  # most stop within a third of the corridor
 
 fig, ax = plt.subplots(figsize=(5, 5))
 heat = np.log10(1 + visits.reshape(spiral.walls.shape))

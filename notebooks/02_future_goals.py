@@ -39,6 +39,7 @@ episodes = sm.collect_episodes(envs, lambda s, g, t: rng.uniform(-1, 1, (32, 2))
 buffer = sm.init_buffer(64, spiral.episode_length, 2, 2)
 buffer = sm.add_episodes(buffer, episodes.observations, episodes.actions, episodes.commanded_goals)
 print("episodes stored:", int(buffer.size), "| observations", buffer.observations.shape)
+assert int(buffer.size) == 32 and buffer.observations.shape == (64, 101, 2)
 
 # %% [markdown]
 # ## Sampling a batch
@@ -51,6 +52,11 @@ print("episodes stored:", int(buffer.size), "| observations", buffer.observation
 batch = sm.sample_batch(buffer, jax.random.key(0), 8, 0.99)
 for s, a, f in zip(np.asarray(batch.state), np.asarray(batch.action), np.asarray(batch.future_state)):
     print(f"s_t = ({s[0]:5.2f}, {s[1]:5.2f})   a_t = ({a[0]:+.2f}, {a[1]:+.2f})   s_t+Δ = ({f[0]:5.2f}, {f[1]:5.2f})")
+# Every future state is a later state of the row's own episode:
+stored = episodes.observations.astype(np.float32)
+for s, f in zip(np.asarray(batch.state), np.asarray(batch.future_state)):
+    e, t = np.argwhere(np.all(stored == s, axis=-1))[0]
+    assert any(np.array_equal(f, x) for x in stored[e, t + 1:])
 
 # %% [markdown]
 # ## The offsets follow the truncated geometric
@@ -69,9 +75,12 @@ for ax, horizon in zip(axes, (100, 10)):
            label="sampled")
     ax.plot(support, pmf, "k.-", label="truncated geometric")
     ax.set_title(f"{horizon} steps left: mean Δ = {deltas.mean():.1f} (exact {np.sum(support * pmf):.1f})")
+    assert 1 <= deltas.min() and deltas.max() <= horizon  # never the current state, never past the episode
+    assert abs(deltas.mean() - np.sum(support * pmf)) < 0.05 * np.sum(support * pmf)
     ax.set_xlabel("Δ")
     ax.legend()
 plt.show()
+assert pmf[-1] / pmf[0] > 0.9  # with 10 steps left the distribution is almost flat
 
 # %% [markdown]
 # Near the end of an episode the distribution is almost flat: with 10 steps left, $\gamma^k$ hardly
