@@ -132,8 +132,10 @@ def run_job(job: Job, on_progress=None, should_stop: Callable[[], bool] | None =
         def request_stop(signum, frame):
             stop["requested"] = True
 
+        # Kept after the job: a worker between jobs must not die of a terminal's Ctrl-C (a dead worker breaks the
+        # pool, which then kills the workers still training before they checkpoint).
         signal.signal(signal.SIGINT, request_stop)
-        should_stop = lambda: stop["requested"]  # noqa: E731
+        should_stop = lambda: stop["requested"] or (_parent_stop is not None and _parent_stop.is_set())  # noqa: E731
     configs = [sgcrl_mini.Config.from_json(c) for c in job.configs]
     return sgcrl_mini.train_group(configs, [Path(d) for d in job.run_dirs], on_progress, job.resume, should_stop)
 
@@ -142,8 +144,8 @@ def run_jobs(jobs: list[Job], workers: int, backend: str = "local",
              watch: Callable[[], None] = lambda: None, stopping: Callable[[], bool] = lambda: False) -> None:
     """Run ``jobs`` on ``workers`` worker processes (``backend='local'``) or Ray tasks (``'ray'``), calling
     ``watch()`` about once a second while they run (the caller reads their run directories to show progress).
-    Jobs not yet started when ``stopping()`` turns true are dropped; running ones stop at a round's end on
-    the SIGINT that every local worker receives with the parent."""
+    Jobs not yet started when ``stopping()`` turns true are dropped; running ones stop at a round's end, told by
+    an event (and, from a terminal's Ctrl-C, by the SIGINT each worker receives with the parent)."""
     if backend == "ray":
         return run_jobs_on_ray(jobs, workers, watch, stopping)
     if backend != "local":
@@ -152,17 +154,38 @@ def run_jobs(jobs: list[Job], workers: int, backend: str = "local",
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     single_threaded_xla()  # the workers inherit the environment
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=stop_with_parent) as pool:
+    context = multiprocessing.get_context("spawn")
+    stop_event = context.Event()
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=init_worker,
+                             initargs=(stop_event,)) as pool:
         pending = {pool.submit(run_job, job) for job in jobs}
-        while pending:
-            done, pending = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
-            for future in done:
-                future.result()  # a worker's error is raised here
-            if stopping():
-                for future in pending:
-                    future.cancel()
-            watch()
+        try:
+            while pending:
+                done, pending = wait(pending, timeout=1.0, return_when=FIRST_COMPLETED)
+                for future in done:
+                    future.result()  # a worker's error is raised here
+                if stopping():
+                    stop_event.set()  # a SIGINT to this process alone (kill -INT, a job scheduler) stops them too
+                    for future in pending:
+                        future.cancel()
+                watch()
+        except KeyboardInterrupt:  # the second Ctrl-C: abort at once, without waiting for any round to end
+            for child in multiprocessing.active_children():
+                child.terminate()
+            raise
+        except BaseException:  # a worker failed: the others checkpoint at the end of their round and stop
+            stop_event.set()
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+
+
+_parent_stop = None  # in a worker process: the parent's stop event
+
+
+def init_worker(stop_event) -> None:
+    global _parent_stop
+    _parent_stop = stop_event
+    stop_with_parent()
 
 
 def stop_with_parent() -> None:

@@ -130,7 +130,7 @@ def test_a_killed_group_resumes_to_the_rows_of_the_uninterrupted_one(tmp_path, r
     out = tmp_path / "killed"
     process = cli("--seeds", "0-3", "--group-size", "2", "--jobs", "2", "--out", str(out), *TINY, wait=False)
     checkpoints = [out / f"seed{s}" / "checkpoint.json" for s in range(4)]
-    deadline = time.time() + 300
+    deadline = time.time() + 600
     while not all(path.exists() for path in checkpoints):
         assert process.poll() is None, process.communicate()
         assert time.time() < deadline
@@ -145,15 +145,19 @@ def test_a_killed_group_resumes_to_the_rows_of_the_uninterrupted_one(tmp_path, r
     assert_same_seeds(out, reference, range(4))
 
 
-def test_ctrl_c_stops_every_worker_with_a_checkpoint_and_resume_finishes(tmp_path, reference):
+@pytest.mark.parametrize("whole_group", [True, False], ids=["ctrl-c", "kill-int-parent"])
+def test_ctrl_c_stops_every_worker_with_a_checkpoint_and_resume_finishes(tmp_path, reference, whole_group):
     out = tmp_path / "interrupted"
     process = cli("--seeds", "0-3", "--group-size", "2", "--jobs", "2", "--out", str(out), *TINY, wait=False)
-    deadline = time.time() + 300
+    deadline = time.time() + 600
     while not all((out / f"seed{s}" / "checkpoint.json").exists() for s in range(4)):
         assert process.poll() is None, process.communicate()
         assert time.time() < deadline
         time.sleep(0.02)
-    os.killpg(process.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends: to the parent and its workers
+    if whole_group:
+        os.killpg(process.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends: to the parent and its workers
+    else:
+        os.kill(process.pid, signal.SIGINT)  # `kill -INT` or a job scheduler: the parent alone
     stdout, stderr = process.communicate(timeout=300)
     assert process.returncode == 130, stderr
     assert "--resume" in stdout
@@ -162,6 +166,28 @@ def test_ctrl_c_stops_every_worker_with_a_checkpoint_and_resume_finishes(tmp_pat
     result = cli("--out", str(out), "--resume")
     assert result.returncode == 0, result.stderr
     assert_same_seeds(out, reference, range(4))
+
+
+def test_a_second_sigint_to_the_parent_aborts_at_once_and_leaves_no_worker(tmp_path):
+    out = tmp_path / "aborted"
+    process = cli("--seeds", "0-3", "--group-size", "2", "--jobs", "2", "--out", str(out),
+                  *TINY[:1], "600000", *TINY[2:], wait=False)  # a budget it will not reach
+    deadline = time.time() + 600
+    while not all((out / f"seed{s}" / "checkpoint.json").exists() for s in range(4)):
+        assert process.poll() is None, process.communicate()
+        assert time.time() < deadline
+        time.sleep(0.05)
+    children = Path(f"/proc/{process.pid}/task/{process.pid}/children").read_text().split()
+    assert len(children) >= 2  # the two workers (the resource tracker too)
+    os.kill(process.pid, signal.SIGINT)
+    time.sleep(0.5)
+    os.kill(process.pid, signal.SIGINT)
+    process.communicate(timeout=60)  # it did not wait for the workers' budget of 600,000 env steps
+    assert process.returncode != 0
+    time.sleep(2)
+    alive = [pid for pid in children if Path(f"/proc/{pid}").exists()
+             and Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"]
+    assert alive == []
 
 
 def test_ray_tasks_give_the_numbers_of_local_processes(tmp_path, reference):

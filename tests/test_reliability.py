@@ -58,38 +58,45 @@ def test_another_seed_gives_other_metrics(tmp_path, reference):
 
 
 def wait_for_checkpoint(process, run_dir, extra_seconds):
+    """Until the first checkpoint exists, then ``extra_seconds`` more; the run must still be going then, so that
+    the signal that follows lands mid-run (the test fails otherwise: it never resumes a finished run)."""
     deadline = time.time() + 120
-    while not (run_dir / "checkpoint.npz").exists():
+    while not (run_dir / "checkpoint.json").exists():
         assert process.poll() is None, process.stderr.read()
         assert time.time() < deadline
-        time.sleep(0.05)
+        time.sleep(0.02)
     time.sleep(extra_seconds)
+    assert process.poll() is None, "the run ended before the signal; lower the delay"
 
 
-@pytest.mark.parametrize("delay", [0.0, random.Random(1).uniform(0.2, 1.5)])
+def steps_checkpointed(run_dir):
+    return json.loads((run_dir / "checkpoint.json").read_text())["counters"]["env_steps"]
+
+
+@pytest.mark.parametrize("delay", [0.0, random.Random(1).uniform(0.05, 0.5)])
 def test_ctrl_c_checkpoints_exits_130_and_resumes_to_the_same_run(tmp_path, reference, delay):
     run_dir = tmp_path / "run"
     process = cli("--out", str(run_dir), *RUN, wait=False)
     wait_for_checkpoint(process, run_dir, delay)
     process.send_signal(signal.SIGINT)
     stdout, stderr = process.communicate(timeout=120)
-    if process.returncode == 0:
-        pytest.skip("the run finished before the signal arrived")
     assert process.returncode == 130, stderr
     assert "--resume" in stdout
     assert not json.loads((run_dir / "summary.json").read_text())["finished"]
+    assert steps_checkpointed(run_dir) < 8000
     result = cli("--out", str(run_dir), "--resume")
     assert result.returncode == 0, result.stderr
     assert_same_run(run_dir, reference)
 
 
-@pytest.mark.parametrize("delay", [random.Random(2).uniform(0.0, 1.0), random.Random(3).uniform(0.5, 2.5)])
+@pytest.mark.parametrize("delay", [random.Random(2).uniform(0.0, 0.3), random.Random(3).uniform(0.2, 0.6)])
 def test_sigkill_leaves_a_loadable_checkpoint_and_resume_completes_the_same_run(tmp_path, reference, delay):
     run_dir = tmp_path / "run"
     process = cli("--out", str(run_dir), *RUN, wait=False)
     wait_for_checkpoint(process, run_dir, delay)
     process.kill()
     process.communicate(timeout=60)
+    assert steps_checkpointed(run_dir) < 8000 and not (run_dir / "summary.json").exists()  # killed mid-run
     result = cli("--out", str(run_dir), "--resume")
     assert result.returncode == 0, result.stderr
     assert_same_run(run_dir, reference)
