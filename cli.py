@@ -53,6 +53,16 @@ def fail(message: str) -> None:
     raise typer.Exit(2)
 
 
+def check_budget(config, done: int = 0) -> None:
+    """Refuse a step budget that would train nothing: below the warm-up, or below what a resumed run has done."""
+    if config.env_steps < config.warmup_steps:
+        raise ValueError(f"--steps ({config.env_steps:,}) is below --warmup-steps ({config.warmup_steps:,}): the run "
+                         "would end before its first update")
+    if config.env_steps < done:
+        raise ValueError(f"--steps ({config.env_steps:,}) is below the {done:,} env steps the run has done; give a "
+                         "larger budget, or leave --steps out to keep the run's own")
+
+
 @app.command("tasks")
 def list_tasks() -> None:
     """List the tasks: dimensions, episode length and the single goal s*."""
@@ -181,6 +191,7 @@ def train(
             run_dir, config = resumed_config(sgcrl_mini, out, preset, options)
         else:
             config = sgcrl_mini.make_config(preset or "default", **options)
+            check_budget(config)
             label = f"seed{config.seed}" if seed_list is None else f"seeds{launch.seeds_label(seed_list)}"
             run_dir = out if out is not None else default_run_dir(task, preset or "default", config.explore, label)
             rundir.prepare_run_dir(run_dir, force=force)
@@ -220,6 +231,7 @@ def resumed_group(sgcrl_mini, out: Path, preset: Optional[str], options: dict):
         raise ValueError(f"--resume keeps the run's config, but {', '.join(differ)} differ from it")
     steps = options["env_steps"]
     config = dataclasses.replace(saved, env_steps=steps) if steps else saved
+    check_budget(config, max(steps_done(out / f"seed{seed}") for seed in plan["seeds"]))
     if config != saved:
         rundir.write_json_atomic(out / "group.json", {**plan, "config": config.to_json()})
     return plan, config
@@ -406,7 +418,18 @@ def resumed_config(sgcrl_mini, out: Optional[Path], preset: Optional[str], optio
     if differ:
         raise ValueError(f"--resume keeps the run's config, but {', '.join(differ)} differ from it")
     steps = options["env_steps"]
-    return out, dataclasses.replace(saved, env_steps=steps) if steps else saved
+    config = dataclasses.replace(saved, env_steps=steps) if steps else saved
+    check_budget(config, steps_done(out))
+    return out, config
+
+
+def steps_done(run_dir: Path) -> int:
+    """The env steps of a run directory's last checkpoint (0 without one)."""
+    path = run_dir / "checkpoint.json"
+    try:
+        return int(json.loads(path.read_text())["counters"]["env_steps"]) if path.exists() else 0
+    except (ValueError, KeyError, TypeError):
+        raise ValueError(f"{path} is damaged") from None
 
 
 def fmt(value: Optional[float]) -> str:
@@ -485,6 +508,7 @@ def ablate(
         fail("--resume and --force exclude each other")
     try:
         base = sgcrl_mini.make_config(preset, task=task, env_steps=steps, batch_size=batch_size)
+        check_budget(base)
         variants = analysis.ablation_variants(base, varied)
         # Every worker busy: the variants' groups together fill the workers.
         size = group_size or launch.default_group_size(len(seed_list) * len(variants), workers)

@@ -160,6 +160,12 @@ def test_a_checkpoint_from_another_network_size_is_refused(finished_run):
                    "another config")
 
 
+def test_resume_with_a_budget_below_the_steps_done_is_refused(finished_run):
+    before = snapshot(finished_run)
+    assert_refused(cli("--out", str(finished_run), "--resume", "--steps", "4000"), finished_run, before,
+                   "--steps (4,000) is below the 8,000 env steps the run has done")
+
+
 def test_resume_with_a_different_option_is_refused(finished_run):
     before = snapshot(finished_run)
     assert_refused(cli("--out", str(finished_run), "--resume", "--batch-size", "16"), finished_run, before,
