@@ -47,10 +47,41 @@ app = App(help="Single-goal contrastive RL: explore from one hard goal, no rewar
           add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, rich_markup_mode=None)
 
 
+def as_flags(message: str) -> str:
+    """A config error in the words of the command line: ``batch_size`` -> ``--batch-size``, ``env_steps`` ->
+    ``--steps``, and a leading ``explore must be`` -> ``--explore must be``."""
+    import re
+
+    def flag(name: str) -> str:
+        return "--steps" if name == "env_steps" else "--" + name.replace("_", "-")
+
+    message = re.sub(r"^([a-z]+) must be", lambda m: f"{flag(m.group(1))} must be", message)
+    return re.sub(r"(?<![-\w])([a-z]+(?:_[a-z]+)+)\b", lambda m: flag(m.group(1)) if m.group(1) in CONFIG_FIELDS
+                  else m.group(1), message)
+
+
+CONFIG_FIELDS = ("env_steps", "num_envs", "actor_lag", "actor_goals", "batch_size", "updates_per_env_step",
+                 "refresh_every", "eval_every", "eval_episodes", "warmup_steps", "checkpoint_every")
+
+
 def fail(message: str) -> None:
-    """Print one error line and exit with code 2."""
-    print(f"error: {message}", file=sys.stderr)
+    """Print one error line, in the command line's words, and exit with code 2."""
+    print(f"error: {as_flags(message)}", file=sys.stderr)
     raise typer.Exit(2)
+
+
+def show_version(value: bool) -> None:
+    if value:
+        from importlib.metadata import version
+
+        print(f"sgcrl-mini {version('sgcrl-mini')}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(version: bool = typer.Option(False, "--version", callback=show_version, is_eager=True,
+                                      help="Print the version and exit.")) -> None:
+    """Single-goal contrastive RL: explore from one hard goal, no reward, no curriculum."""
 
 
 def check_budget(config, done: int = 0) -> None:

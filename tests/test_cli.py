@@ -16,6 +16,13 @@ def sgcrl_mini(*args, cwd=None):
                               __file__).parents[1])})
 
 
+def test_version_prints_the_installed_version():
+    from importlib.metadata import version
+
+    result = sgcrl_mini("--version")
+    assert result.returncode == 0 and result.stdout.strip() == f"sgcrl-mini {version('sgcrl-mini')}"
+
+
 def test_help_lists_the_commands():
     result = sgcrl_mini("--help")
     assert result.returncode == 0
@@ -46,7 +53,8 @@ def test_tasks_table_shows_the_spiral_and_its_single_goal():
     (["train", "spiral", "--steps", "ten"], "--steps"),
     (["train", "spiral", "--batch-size", "1"], "--batch-size"),
     (["train", "spiral", "--hidden", "256,x"], "--hidden must be comma-separated positive integers"),
-    (["train", "spiral", "--updates-per-env-step", "0"], "updates_per_env_step must be > 0"),
+    (["train", "spiral", "--updates-per-env-step", "0"], "--updates-per-env-step must be > 0"),
+    (["train", "spiral", "--batch-size", "20000"], "lower --batch-size or raise --warmup-steps"),
     (["train", "spiral", "--no-such-flag"], "No such option"),
     (["train", "spiral", "--steps", "5000"], "--steps (5,000) is below --warmup-steps (10,000)"),
     (["ablate", "--explore", "multi", "--steps", "5000"], "--steps (5,000) is below --warmup-steps (10,000)"),
