@@ -193,7 +193,6 @@ def test_refresh_every_drives_one_episode_with_successive_policies():
     """refresh_every = 40 of a 100-step episode: the policy is replaced before steps 40 and 80, as the learner's
     updates would replace it; the fused round equals stepping with that schedule of policies from Python."""
     import tasks
-    from functools import partial
 
     task = tasks.get_task("spiral")
     config = small_config()
