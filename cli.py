@@ -505,6 +505,8 @@ def ablate(
     steps: Optional[int] = typer.Option(None, min=1, help="Environment steps per run. [preset's]"),
     batch_size: Optional[int] = typer.Option(None, min=1, help="Batch size of every run (the critic ablation "
                                                               "keeps 32). [preset's]"),
+    warmup_steps: Optional[int] = typer.Option(None, min=0, help="Uniform-random transitions before updates, "
+                                                             "in every run. [10000]"),
     preset: str = typer.Option("default", help="Preset of every run: default or paper."),
     group_size: Optional[int] = typer.Option(None, min=1, help="Seeds batched into one program. "
                                                                "[all on a GPU; on a CPU seeds/jobs, at most 5]"),
@@ -538,7 +540,8 @@ def ablate(
     if resume and force:
         fail("--resume and --force exclude each other")
     try:
-        base = sgcrl_mini.make_config(preset, task=task, env_steps=steps, batch_size=batch_size)
+        base = sgcrl_mini.make_config(preset, task=task, env_steps=steps, batch_size=batch_size,
+                                      warmup_steps=warmup_steps)
         check_budget(base)
         variants = analysis.ablation_variants(base, varied)
         # Every worker busy: the variants' groups together fill the workers.

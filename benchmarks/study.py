@@ -3,7 +3,8 @@
     python benchmarks/study.py DIR [DIR ...]
 
 Each DIR is a group directory (``sgcrl-mini train spiral --seeds 0-9 --out DIR``) or a run directory. For each:
-the seeds solved (an evaluation with success >= 0.9) with the 95 % Wilson interval, the seeds whose last
+the env steps reached (the fewest over its seeds), the seeds that explored (visited at least 28 cells, more
+than any number of uniformly random episodes of that budget do), the seeds solved (an evaluation with success >= 0.9) with the 95 % Wilson interval, the seeds whose last
 evaluation is >= 0.9 too ("stays solved"), the median env steps to the first evaluation >= 0.9 and to the first
 successful training episode (seeds that never got there count as slowest; the median is '-' where fewer than
 half got there), the median first-success episode, and the median cells visited at 1M, 2M, 4M env steps and
@@ -18,6 +19,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
 from analysis import wilson_interval  # noqa: E402
+
+
+# A seed "explored" when it visited more of the spiral than chance does: 40,000 uniformly random episodes from
+# the start (a 4M-step budget's worth) visit 27 cells, 10,000 visit 25 and the 112 of the warm-up 19.
+EXPLORED_CELLS = 28
 
 
 def seed_dirs(path: Path) -> list[Path]:
@@ -39,6 +45,7 @@ def seed_facts(run_dir: Path) -> dict:
 
     return {"seed": json.loads((run_dir / "config.json").read_text())["seed"],
             "env_steps": rows[-1]["env_steps"],
+            "explored": rows[-1]["train/cells_visited"] >= EXPLORED_CELLS,
             "solved_at": None if solved is None else solved["env_steps"],
             "stays_solved": rows[-1]["eval/success"] >= 0.9,
             "first_success_episode": None if first is None else int(first["episode"]),
@@ -55,7 +62,7 @@ def median_or_dash(values: list, count: int) -> str:
 
 
 def main(paths: list[str]) -> None:
-    header = ("setting", "solved", "95% interval", "stays solved", "median env steps to eval>=0.9",
+    header = ("setting", "env steps", "explored", "solved", "95% interval", "stays solved", "median env steps to eval>=0.9",
               "median first-success episode", "median cells 1M/2M/4M/end")
     print(" | ".join(header))
     print(" | ".join("---" for _ in header))
@@ -66,7 +73,9 @@ def main(paths: list[str]) -> None:
         low, high = wilson_interval(len(solved), n)
         cells = "/".join(median_or_dash([f["cells"][k] for f in facts if f["cells"][k] is not None], n)
                          for k in (1, 2, 4, "end"))
-        print(" | ".join([path.name, f"{len(solved)}/{n}", f"{low:.2f}-{high:.2f}",
+        steps = f"{min(f['env_steps'] for f in facts) / 1e6:.2f}M"
+        print(" | ".join([path.name, steps, f"{sum(f['explored'] for f in facts)}/{n}", f"{len(solved)}/{n}",
+                          f"{low:.2f}-{high:.2f}",
                           f"{sum(f['stays_solved'] for f in facts)}/{n}",
                           median_or_dash([f["solved_at"] for f in solved], n),
                           median_or_dash([f["first_success_episode"] for f in facts

@@ -63,6 +63,7 @@ def test_mean_and_standard_error():
 def test_ablate_runs_end_to_end_and_plot_reads_it(tmp_path):
     out = tmp_path / "ablation"
     args = ["ablate", "--explore", "multi", "--task", "open", "--seeds", "0-1", "--steps", "1600", "--batch-size", "16",
+            "--warmup-steps", "400",
             "--out", str(out)]
     result = cli(*args)
     assert result.returncode == 0, result.stderr
@@ -74,6 +75,8 @@ def test_ablate_runs_end_to_end_and_plot_reads_it(tmp_path):
     for variant in results:
         summary = json.loads((out / variant / "seed1" / "summary.json").read_text())
         assert summary["env_steps"] == 1600 and summary["seed"] == 1
+        # --warmup-steps reached every run: its one round of 16 x 100 steps pays for 0.25 updates per step
+        assert summary["updates"] == 400
         assert json.loads((out / variant / "seed1" / "config.json").read_text())["batch_size"] == 16
     assert (out / "comparison.png").read_bytes()[:8] == PNG_MAGIC
     assert "final eval success" in result.stdout
