@@ -150,7 +150,8 @@ def check_parallel(jobs: Optional[int], backend: str) -> int:
 
 @app.command()
 def train(
-    task: str = typer.Argument(..., help=f"Task to train on: {', '.join(tasks.TASKS)}."),
+    task: Optional[str] = typer.Argument(None, help=f"Task to train on: {', '.join(tasks.TASKS)}. With --resume, "
+                                                    "the run's own if left out.", show_default=False),
     preset: Optional[str] = typer.Option(None, help="'default' (fast on a CPU) or 'paper' (the paper's settings "
                                                     "exactly). [default: default]"),
     seed: Optional[int] = typer.Option(None, min=0, help="Seed of everything. [default: 0]"),
@@ -212,6 +213,8 @@ def train(
                    checkpoint_every=checkpoint_every)
     if resume and force:
         fail("--resume and --force exclude each other: --resume continues a run, --force overwrites it")
+    if task is None and not resume:
+        fail(f"name the TASK to train on: {', '.join(tasks.TASKS)}")
     try:
         if resume and out is not None and (out / "group.json").exists():
             if seed_list is not None or group_size is not None:

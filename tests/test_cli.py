@@ -57,6 +57,7 @@ def test_tasks_table_shows_the_spiral_and_its_single_goal():
     (["train", "spiral", "--batch-size", "20000"], "lower --batch-size or raise --warmup-steps"),
     (["train", "spiral", "--no-such-flag"], "No such option"),
     (["train", "spiral", "--steps", "5000"], "--steps (5,000) is below --warmup-steps (10,000)"),
+    (["train", "--steps", "20000"], "name the TASK to train on: spiral, impossible"),
     (["ablate", "--explore", "multi", "--steps", "5000"], "--steps (5,000) is below --warmup-steps (10,000)"),
 ])
 def test_bad_input_gets_one_line_and_exit_code_2(args, message, tmp_path):
@@ -114,3 +115,12 @@ def test_default_run_directory_never_clobbers(tmp_path):
     for _ in range(2):
         assert sgcrl_mini("train", "open", *TINY, cwd=tmp_path).returncode == 0
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["open-default-seed0", "open-default-seed0-2"]
+
+
+def test_resume_takes_the_task_from_the_run_directory(tmp_path):
+    run_dir = tmp_path / "run"
+    assert sgcrl_mini("train", "open", *TINY, "--out", str(run_dir)).returncode == 0
+    result = sgcrl_mini("train", "--out", str(run_dir), "--resume", "--steps", "3200")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["task"] == "open" and summary["env_steps"] == 3200 and summary["finished"]
