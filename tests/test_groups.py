@@ -130,8 +130,14 @@ def test_a_killed_group_resumes_to_the_rows_of_the_uninterrupted_one(tmp_path, r
     out = tmp_path / "killed"
     process = cli("--seeds", "0-3", "--group-size", "2", "--jobs", "2", "--out", str(out), *TINY, wait=False)
     checkpoints = [out / f"seed{s}" / "checkpoint.json" for s in range(4)]
+
+    def standing():  # each seed's checkpointed env steps, None before its first checkpoint
+        return [json.loads(p.read_text())["counters"]["env_steps"] if p.exists() else None for p in checkpoints]
+
     deadline = time.time() + 600
-    while not all(path.exists() for path in checkpoints):
+    # Kill where both seeds of each group stand at the same step: a group split by the kill resumes its seeds
+    # apart, which rounds differently (README) and so cannot repeat the rows exactly.
+    while None in (now := standing()) or now[0] != now[1] or now[2] != now[3]:
         assert process.poll() is None, process.communicate()
         assert time.time() < deadline
         time.sleep(0.02)
