@@ -169,7 +169,7 @@ def test_resume_with_a_budget_below_the_steps_done_is_refused(finished_run):
 def test_resume_with_a_different_option_is_refused(finished_run):
     before = snapshot(finished_run)
     assert_refused(cli("--out", str(finished_run), "--resume", "--batch-size", "16"), finished_run, before,
-                   "batch_size differ")
+                   "--batch-size differ")
 
 
 def test_an_existing_run_is_refused_without_resume_or_force(finished_run):
@@ -180,7 +180,7 @@ def test_an_existing_run_is_refused_without_resume_or_force(finished_run):
 def test_a_batch_larger_than_the_first_buffer_is_refused(tmp_path):
     result = cli("--out", str(tmp_path / "run"), "--batch-size", "4096", "--warmup-steps", "400",
                  "--num-envs", "4")
-    assert result.returncode == 2 and "batch_size (4096) is larger than the 400 transitions" in result.stderr
+    assert result.returncode == 2 and "--batch-size (4096) is larger than the 400 transitions" in result.stderr
     assert not (tmp_path / "run").exists()
 
 
