@@ -4,7 +4,8 @@
 
 Each DIR is a group directory (``sgcrl-mini train spiral --seeds 0-9 --out DIR``) or a run directory. For each:
 the env steps reached (the fewest over its seeds), the seeds that explored (visited at least 28 cells, more
-than any number of uniformly random episodes of that budget do), the seeds solved (an evaluation with success >= 0.9) with the 95 % Wilson interval, the seeds whose last
+than uniformly random episodes of that budget do: ``python benchmarks/study.py --chance`` counts them), the
+seeds solved (an evaluation with success >= 0.9) with the 95 % Wilson interval, the seeds whose last
 evaluation is >= 0.9 too ("stays solved"), the median env steps to the first evaluation >= 0.9 and to the first
 successful training episode (seeds that never got there count as slowest; the median is '-' where fewer than
 half got there), the median first-success episode, and the median cells visited at 1M, 2M, 4M env steps and
@@ -62,8 +63,8 @@ def median_or_dash(values: list, count: int) -> str:
 
 
 def main(paths: list[str]) -> None:
-    header = ("setting", "env steps", "explored", "solved", "95% interval", "stays solved", "median env steps to eval>=0.9",
-              "median first-success episode", "median cells 1M/2M/4M/end")
+    header = ("setting", "env steps", "explored", "solved", "95% interval", "stays solved",
+              "median env steps to eval>=0.9", "median first-success episode", "median cells 1M/2M/4M/end")
     print(" | ".join(header))
     print(" | ".join("---" for _ in header))
     for path in map(Path, paths):
@@ -86,7 +87,23 @@ def main(paths: list[str]) -> None:
                 print(path.name, json.dumps(seed_facts(d)), file=sys.stderr)
 
 
+def chance(counts=(112, 10_000, 40_000)) -> None:
+    """Cells of the spiral visited by N uniformly random episodes from the start (the basis of EXPLORED_CELLS)."""
+    import numpy as np
+
+    import tasks
+
+    spiral = tasks.get_task("spiral")
+    for seed, n in enumerate(counts):
+        envs, rng, cells = spiral.make_envs(n, seed), np.random.default_rng(seed), set()
+        envs.reset()
+        for _ in range(spiral.episode_length):
+            states, _ = envs.step(rng.uniform(-1, 1, (n, 2)))
+            cells |= set(np.unique(envs.cells(states)).tolist())
+        print(f"{n:,} random episodes: {len(cells)} cells")
+
+
 if __name__ == "__main__":
     if len(sys.argv) < 2:
         sys.exit(__doc__)
-    main(sys.argv[1:])
+    chance() if sys.argv[1:] == ["--chance"] else main(sys.argv[1:])
