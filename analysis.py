@@ -12,10 +12,14 @@ import itertools
 import json
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 import tasks
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 # The axes an ablation can vary, each with its SGCRL value first (SPEC §4-§6; paper figs. monolithic,
 # envs, ablations).
@@ -95,7 +99,7 @@ def summarize(runs_by_variant: dict[str, list[dict]]) -> dict:
 
 
 # --------------------------------------------------------------------------------------------------------------
-# Plots (matplotlib, written as PNG)
+# Plots (matplotlib: written as PNG; a run's figure is also returned, for a notebook to show)
 
 
 def _pyplot():
@@ -151,45 +155,80 @@ def draw_maze(ax, task: tasks.MazeTask) -> None:
     ax.set_ylabel("row")
 
 
-def plot_run(run_dir: Path, path: Path, max_trajectories: int = 12) -> None:
-    """One run: its learning and exploration curves, and the maze with evaluation trajectories at several
-    points of training, coloured from early (dark) to late (bright) — the paper's impossible-goal figure."""
-    plt = _pyplot()
+def series(rows: list[dict], key: str) -> np.ndarray:
+    """``key`` along the learning curve, NaN (a gap in the line) where a row lacks it or logged null."""
+    return np.array([np.nan if row.get(key) is None else row[key] for row in rows], dtype=np.float64)
+
+
+def run_title(run_dir: Path, config: dict) -> str:
+    """``spiral-default-seed0: spiral, seed 0``: the run's own name, never where it happened to be stored."""
+    return f"{run_dir.resolve().name}: {config['task']}, seed {config['seed']}"
+
+
+def plot_run(run_dir: Path, path: Path | None = None, max_trajectories: int = 12) -> Figure:
+    """One run's figure: eval and training success on s* (each its own panel), cells visited, distance to s*,
+    the critic's accuracy against chance (1 / batch size), and the evaluation trajectories at several points of
+    training, coloured from early (dark) to late (bright) — the paper's impossible-goal figure. Returns the
+    matplotlib Figure, also written to ``path`` as PNG when one is given."""
+    import matplotlib
+    from matplotlib.figure import Figure
+
     run = read_run(run_dir)
     config = json.loads((run_dir / "config.json").read_text())
     task = tasks.get_task(config["task"])
+    maze = isinstance(task, tasks.MazeTask)
     trajectory_log = run_dir / "trajectories.jsonl"
     trajectories = [json.loads(line) for line in trajectory_log.read_text().splitlines()] if trajectory_log.exists() else []
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
-    steps = [row["env_steps"] for row in run["rows"]]
+    rows = run["rows"]
+    steps = np.array([row["env_steps"] for row in rows])
     marker = "." if len(steps) < 30 else None
-    axes[0].plot(steps, [row["eval/success"] for row in run["rows"]], marker=marker, label="eval success")
-    axes[0].plot(steps, [row["train/success_rate"] for row in run["rows"]], marker=marker, alpha=0.7,
-                 label="training success")
-    axes[0].set_ylim(-0.05, 1.05)
-    axes[0].set_xlabel("env steps")
-    axes[0].legend()
-    axes[1].plot(steps, [row["train/cells_visited"] for row in run["rows"]], marker=marker)
-    axes[1].set_xlabel("env steps")
-    axes[1].set_ylabel("cells visited (cumulative)")
-    maze = isinstance(task, tasks.MazeTask)
+
+    # Figure without pyplot: nothing to close, no backend switched under a notebook, displayable as it is.
+    fig = Figure(figsize=(16, 8.5), layout="constrained")
+    axes = fig.subplot_mosaic([["eval", "train", "cells"], ["distance", "critic", "trajectories"]])
+    # A Sawyer task has no maze distance (logged null), so its panel shows the closest approach in state space.
+    distance = (("maze distance (cells)",
+                 [("eval/final_goal_distance_cells", "final cell of eval episodes"),
+                  ("train/closest_goal_distance_cells", "closest cell visited in training")]) if maze
+                else ("state-space distance ‖s − s*‖",
+                      [("eval/min_distance", "closest approach of eval episodes")]))
+    panels = {  # panel: title, y label, [(metric, line label)]
+        "eval": ("eval success on s*", "success rate", [("eval/success", None)]),
+        "train": ("training success on s*", "success rate", [("train/success_rate", None)]),
+        "cells": ("exploration", "cells visited (cumulative)", [("train/cells_visited", None)]),
+        "distance": ("distance to s*", *distance),
+        "critic": ("critic accuracy", "categorical accuracy (batch)", [("train/categorical_accuracy", None)]),
+    }
+    for panel, (title, ylabel, keys) in panels.items():
+        ax = axes[panel]
+        for (key, label), linestyle in zip(keys, ("-", "--")):
+            ax.plot(steps, series(rows, key), marker=marker, linestyle=linestyle, label=label)
+        ax.set(title=title, xlabel="env steps", ylabel=ylabel)
+    for panel in ("eval", "train", "critic"):
+        axes[panel].set_ylim(-0.05, 1.05)
+    batch_size = config["batch_size"]
+    axes["critic"].axhline(1 / batch_size, color="grey", linestyle=":", label=f"chance, 1/{batch_size}")
+    for panel in ("distance", "critic"):
+        axes[panel].legend(fontsize=9)
+
+    ax = axes["trajectories"]
     if maze:
-        draw_maze(axes[2], task)
+        draw_maze(ax, task)
+        ax.set_title("evaluation trajectories")
     else:  # a top view of the object's path
-        axes[2].set_xlabel("object x (m)")
-        axes[2].set_ylabel("object y (m)")
-        axes[2].set_aspect("equal")
+        ax.set(title="object path in evaluation", xlabel="object x (m)", ylabel="object y (m)", aspect="equal")
     chosen = trajectories[:: max(1, math.ceil(len(trajectories) / max_trajectories))]
-    colours = plt.cm.viridis(np.linspace(0, 1, max(len(chosen), 1)))
+    colours = matplotlib.colormaps["viridis"](np.linspace(0, 1, max(len(chosen), 1)))
     for colour, trajectory in zip(colours, chosen):
         states = np.array(trajectory["states"])
         x, y = (states[:, 1], states[:, 0]) if maze else (states[:, 4], states[:, 5])
-        axes[2].plot(x, y, color=colour, lw=1.5, label=f"{trajectory['env_steps']:,}")
-    axes[2].legend(fontsize=6, title="env steps", title_fontsize=7, loc="center left", bbox_to_anchor=(1, 0.5))
-    fig.suptitle(f"{run_dir}: {config['task']}, seed {config['seed']}")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+        ax.plot(x, y, color=colour, lw=1.5, label=f"{trajectory['env_steps']:,}")
+    ax.legend(fontsize=9, title="env steps", title_fontsize=9, loc="upper left", bbox_to_anchor=(1.02, 1),
+              borderaxespad=0)
+    fig.suptitle(run_title(run_dir, config), fontsize=14)
+    if path is not None:
+        fig.savefig(path, dpi=100)
+    return fig
 
 
 # --------------------------------------------------------------------------------------------------------------

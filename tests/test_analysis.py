@@ -103,3 +103,74 @@ def test_bad_ablation_and_plot_input_gets_one_line_and_exit_code_2(args, message
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [result.stderr.strip()] and message in result.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.fixture(scope="module")
+def spiral_run(tmp_path_factory):
+    """A short spiral run (batch 8, seed 3) in a directory of its own name."""
+    run_dir = tmp_path_factory.mktemp("runs") / "spiral-tiny-seed3"
+    config = sm.make_config("default", task="spiral", seed=3, env_steps=1_200, num_envs=4, hidden=(16, 16),
+                            batch_size=8, warmup_steps=400, eval_every=400, eval_episodes=2)
+    sm.train(config, run_dir)
+    return run_dir
+
+
+def panels(figure) -> dict:
+    return {ax.get_title(): ax for ax in figure.axes}
+
+
+def metric(run_dir: Path, key: str) -> np.ndarray:
+    return np.array([row[key] for row in analysis.read_run(run_dir)["rows"]], dtype=np.float64)
+
+
+def test_run_figure_has_a_panel_per_curve_and_the_maze(spiral_run):
+    figure = analysis.plot_run(spiral_run)
+    assert {title: ax.get_ylabel() for title, ax in panels(figure).items()} == {
+        "eval success on s*": "success rate", "training success on s*": "success rate",
+        "exploration": "cells visited (cumulative)", "distance to s*": "maze distance (cells)",
+        "critic accuracy": "categorical accuracy (batch)", "evaluation trajectories": "row"}
+
+
+def test_eval_and_training_success_are_drawn_in_panels_of_their_own(spiral_run):
+    by_title = panels(analysis.plot_run(spiral_run))
+    for title, key in (("eval success on s*", "eval/success"), ("training success on s*", "train/success_rate")):
+        (line,) = by_title[title].get_lines()
+        np.testing.assert_array_equal(line.get_ydata(), metric(spiral_run, key))
+
+
+def test_distance_panel_draws_where_eval_episodes_ended_and_the_closest_cell_visited(spiral_run):
+    lines = panels(analysis.plot_run(spiral_run))["distance to s*"].get_lines()
+    assert [line.get_label() for line in lines] == ["final cell of eval episodes", "closest cell visited in training"]
+    np.testing.assert_array_equal(lines[0].get_ydata(), metric(spiral_run, "eval/final_goal_distance_cells"))
+    np.testing.assert_array_equal(lines[1].get_ydata(), metric(spiral_run, "train/closest_goal_distance_cells"))
+
+
+def test_critic_accuracy_is_drawn_against_chance_at_one_over_the_batch_size(spiral_run):
+    accuracy, chance = panels(analysis.plot_run(spiral_run))["critic accuracy"].get_lines()
+    np.testing.assert_array_equal(accuracy.get_ydata(), metric(spiral_run, "train/categorical_accuracy"))
+    assert chance.get_label() == "chance, 1/8" and list(chance.get_ydata()) == [1 / 8, 1 / 8]
+
+
+def test_title_is_the_runs_name_task_and_seed_never_a_path(spiral_run, monkeypatch):
+    assert analysis.plot_run(spiral_run).get_suptitle() == "spiral-tiny-seed3: spiral, seed 3"
+    monkeypatch.chdir(spiral_run)
+    assert analysis.plot_run(Path(".")).get_suptitle() == "spiral-tiny-seed3: spiral, seed 3"
+
+
+def test_maze_legend_is_legible_and_beside_the_maze_inside_the_figure(spiral_run):
+    figure = analysis.plot_run(spiral_run)
+    figure.draw_without_rendering()
+    maze = panels(figure)["evaluation trajectories"]
+    legend = maze.get_legend()
+    assert min(text.get_fontsize() for text in [legend.get_title(), *legend.get_texts()]) >= 8
+    box = legend.get_window_extent()
+    page = figure.bbox
+    assert page.x0 <= box.x0 and box.x1 <= page.x1 and page.y0 <= box.y0 and box.y1 <= page.y1
+    assert not any(box.overlaps(ax.get_window_extent()) for ax in figure.axes)
+
+
+def test_plot_run_returns_the_figure_and_writes_a_png_only_where_asked(spiral_run, tmp_path):
+    figure = analysis.plot_run(spiral_run)
+    assert type(figure).__name__ == "Figure" and not (spiral_run / "plot.png").exists()
+    assert analysis.plot_run(spiral_run, tmp_path / "run.png") is not None
+    assert (tmp_path / "run.png").read_bytes()[:8] == PNG_MAGIC
