@@ -14,13 +14,14 @@ import sys
 import time
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Optional
+from typing import Any, Optional
 
 import typer
 from rich.console import Console
 from rich.table import Table
 
 import tasks
+from config import ACTOR_GOALS, BATCH_MODES, CRITICS, ENTROPY_MODES, EXPLORE_MODES, PRESETS, Config, make_config
 
 console = Console()
 
@@ -47,21 +48,69 @@ app = App(help="Single-goal contrastive RL: explore from one hard goal, no rewar
           add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False, rich_markup_mode=None)
 
 
+def config_flag(name: str) -> str:
+    """The command line's name of a ``Config`` field: ``batch_size`` -> ``--batch-size``, ``env_steps`` ->
+    ``--steps``."""
+    return "--steps" if name == "env_steps" else "--" + name.replace("_", "-")
+
+
 def as_flags(message: str) -> str:
     """A config error in the words of the command line: ``batch_size`` -> ``--batch-size``, ``env_steps`` ->
     ``--steps``, and a leading ``explore must be`` -> ``--explore must be``."""
     import re
 
-    def flag(name: str) -> str:
-        return "--steps" if name == "env_steps" else "--" + name.replace("_", "-")
-
-    message = re.sub(r"^([a-z]+) must be", lambda m: f"{flag(m.group(1))} must be", message)
-    return re.sub(r"(?<![-\w])([a-z]+(?:_[a-z]+)+)\b", lambda m: flag(m.group(1)) if m.group(1) in CONFIG_FIELDS
-                  else m.group(1), message)
+    fields = {f.name for f in dataclasses.fields(Config)}
+    message = re.sub(r"^([a-z]+) must be", lambda m: f"{config_flag(m.group(1))} must be", message)
+    return re.sub(r"(?<![-\w])([a-z]+(?:_[a-z]+)+)\b",
+                  lambda m: config_flag(m.group(1)) if m.group(1) in fields else m.group(1), message)
 
 
-CONFIG_FIELDS = ("env_steps", "num_envs", "actor_lag", "actor_goals", "batch_size", "updates_per_env_step",
-                 "refresh_every", "eval_every", "eval_episodes", "warmup_steps", "checkpoint_every")
+def shown(value: Any) -> str:
+    return ",".join(map(str, value)) if isinstance(value, tuple) else str(value)
+
+
+def config_options(exclude: tuple[str, ...] = ("task", "seed")):
+    """Give a command one option per ``Config`` field (but ``exclude``), in place of its ``overrides``
+    parameter: named by :func:`config_flag`, typed by the field, documented by its help string with the allowed
+    values and each preset's value. The command receives them as the dict ``overrides``, None where not given,
+    hidden sizes parsed. ``Config`` is the one source of truth for names, defaults and help."""
+    import inspect
+    import typing
+
+    choices = {"explore": EXPLORE_MODES, "actor_goals": ACTOR_GOALS, "critic": CRITICS,
+               "entropy": ENTROPY_MODES, "batches": BATCH_MODES}
+    types = typing.get_type_hints(Config)
+    names = [f.name for f in dataclasses.fields(Config) if f.name not in exclude]
+
+    def option(name: str) -> inspect.Parameter:
+        by_preset = {preset: shown(getattr(make_config(preset), name)) for preset in PRESETS}
+        values = set(by_preset.values())
+        default = (f"[default: {values.pop()}]" if len(values) == 1
+                   else "[" + "; ".join(f"{preset} preset: {v}" for preset, v in by_preset.items()) + "]")
+        kind = {int: int, float: float}.get(types[name], str)
+        metavar = "|".join(choices[name]) if name in choices else "SIZES" if name == "hidden" else None
+        info = typer.Option(None, config_flag(name), help=f"{Config.help(name)} {default}",
+                            metavar=metavar, show_default=False, rich_help_panel="Settings (saved in config.json)")
+        return inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=info, annotation=Optional[kind])
+
+    def decorate(command):
+        own = list(inspect.signature(command, eval_str=True).parameters.values())
+        at = next(i for i, p in enumerate(own) if p.name == "overrides")
+        params = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in own]
+        params[at:at + 1] = [option(name) for name in names]
+
+        def command_with_options(**kwargs):
+            overrides = {name: kwargs.pop(name) for name in names}
+            if "hidden" in overrides:
+                overrides["hidden"] = parse_hidden(overrides["hidden"])
+            return command(**kwargs, overrides=overrides)
+
+        command_with_options.__name__, command_with_options.__doc__ = command.__name__, command.__doc__
+        command_with_options.__signature__ = inspect.Signature(params)
+        command_with_options.__annotations__ = {p.name: p.annotation for p in params}
+        return command_with_options
+
+    return decorate
 
 
 def fail(message: str) -> None:
@@ -149,44 +198,22 @@ def check_parallel(jobs: Optional[int], backend: str) -> int:
 
 
 @app.command()
+@config_options()
 def train(
     task: Optional[str] = typer.Argument(None, help=f"Task to train on: {', '.join(tasks.TASKS)}. With --resume, "
                                                     "the run's own if left out.", show_default=False),
-    preset: Optional[str] = typer.Option(None, help="'default' (fast on a CPU) or 'paper' (the paper's settings "
-                                                    "exactly). [default: default]"),
+    preset: Optional[str] = typer.Option(None, metavar="|".join(PRESETS),
+                                         help="'default' (fast on a CPU) or 'paper' (tab:hyperparameters "
+                                              "exactly); the options below override it. [default: default]"),
     seed: Optional[int] = typer.Option(None, min=0, help="Seed of everything. [default: 0]"),
     seeds: Optional[str] = typer.Option(None, help="Train several seeds together, e.g. 0-9 or 3,5,8: each "
                                                    "writes OUT/seedN."),
+    overrides: dict = None,
     group_size: Optional[int] = typer.Option(None, min=1, help="Seeds batched into one program (point mazes). "
                                                                "[all on a GPU; on a CPU seeds/jobs, at most 5]"),
     jobs: Optional[int] = typer.Option(None, min=1, help="Worker processes for the groups. [number of cores]"),
-    backend: str = typer.Option("local", help="Where groups run: 'local' processes or 'ray' tasks."),
-    steps: Optional[int] = typer.Option(None, min=1, help="Environment steps to train for. [preset's]"),
-    explore: Optional[str] = typer.Option(None, help="'single' = command s* every episode (SGCRL); 'multi' = "
-                                                     "sampled goals. [default: single]"),
-    actor_goals: Optional[str] = typer.Option(None, help="Actor-loss goals: 'mixed' = future + rolled; "
-                                                         "'single' = s*. [default: mixed]"),
-    critic: Optional[str] = typer.Option(None, help="'inner' = φ(s,a)·ψ(g); 'monolithic' = the Q(s,a,g) "
-                                                    "ablation. [default: inner]"),
-    entropy: Optional[str] = typer.Option(None, help="'off' = α = 0 as released; 'adaptive' = target entropy 0; "
-                                                     "'fixed' = α = 1. [preset's]"),
-    updates_per_env_step: Optional[float] = typer.Option(None, help="Gradient updates per env step. [preset's]"),
-    batch_size: Optional[int] = typer.Option(None, min=2, help="Minibatch size B. [preset's]"),
-    batches: Optional[str] = typer.Option(None, help="'iid' rows, or 'episodes': each fused call walks B episodes "
-                                                     "through consecutive times, as the release does. [iid]"),
-    num_envs: Optional[int] = typer.Option(None, min=1, help="Parallel environments. [preset's]"),
-    actor_lag: Optional[int] = typer.Option(None, min=0, help="Emulated asynchronous actors: env i collects with "
-                                                              "the policy of i mod (LAG + 1) rounds ago. [0]"),
-    hidden: Optional[str] = typer.Option(None, help="Hidden layer sizes, e.g. 256,256. [preset's]"),
-    refresh_every: Optional[int] = typer.Option(None, min=0, help="Env steps of an episode between updates, so "
-                                                                  "that successive policies drive one episode; "
-                                                                  "0 = whole episodes. [0]"),
-    eval_every: Optional[int] = typer.Option(None, min=1, help="Evaluate every this many env steps. [10000]"),
-    eval_episodes: Optional[int] = typer.Option(None, min=1, help="Episodes per evaluation. [10]"),
-    warmup_steps: Optional[int] = typer.Option(None, min=0, help="Uniform-random transitions before updates. "
-                                                                 "[10000]"),
-    checkpoint_every: Optional[int] = typer.Option(None, min=1, help="Checkpoint every this many env steps. "
-                                                                     "[100000]"),
+    backend: str = typer.Option("local", metavar="local|ray",
+                                help="Where groups run: 'local' processes or 'ray' tasks."),
     out: Optional[Path] = typer.Option(None, help="Run directory. [runs/TASK-PRESET-seedN]"),
     force: bool = typer.Option(False, "--force", help="Overwrite the run directory if it exists."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint "
@@ -205,12 +232,7 @@ def train(
     launch.single_threaded_xla()
     import sgcrl_mini
 
-    options = dict(task=task, seed=seed, env_steps=steps, explore=explore, actor_goals=actor_goals,
-                   critic=critic, entropy=entropy, updates_per_env_step=updates_per_env_step,
-                   batch_size=batch_size, batches=batches, num_envs=num_envs, actor_lag=actor_lag,
-                   hidden=parse_hidden(hidden), refresh_every=refresh_every,
-                   eval_every=eval_every, eval_episodes=eval_episodes, warmup_steps=warmup_steps,
-                   checkpoint_every=checkpoint_every)
+    options = dict(task=task, seed=seed, **overrides)
     if resume and force:
         fail("--resume and --force exclude each other: --resume continues a run, --force overwrites it")
     if task is None and not resume:
@@ -344,8 +366,14 @@ class Display:
     plain_every_s = 10.0
 
     def __init__(self, env_steps: int, seeds: list[int]):
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-        from rich.progress import TimeRemainingColumn
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
 
         self.seeds, self.rows, self.note = seeds, {}, ""
         self.bar = Progress(TextColumn("env steps per seed"), BarColumn(), MofNCompleteColumn(),
@@ -495,26 +523,28 @@ def print_group_summary(summaries: list[Optional[dict]], out: Path) -> None:
 
 
 @app.command()
+@config_options(exclude=("task", "seed", "critic", "explore", "actor_goals", "entropy"))
 def ablate(
-    critic: Optional[str] = typer.Option(None, help="Compare the inner-product critic with this one "
-                                                    "(monolithic); both run at batch 32, as in the paper."),
-    explore: Optional[str] = typer.Option(None, help="Compare single-goal exploration with this one (multi)."),
-    actor_goals: Optional[str] = typer.Option(None, help="Compare mixed actor goals with these (single)."),
-    entropy: Optional[str] = typer.Option(None, help="Compare the preset's entropy setting with this one."),
+    critic: Optional[str] = typer.Option(None, metavar="monolithic",
+                                         help="Compare the inner-product critic with this one; both run at batch "
+                                              "32, as in the paper."),
+    explore: Optional[str] = typer.Option(None, metavar="multi",
+                                          help="Compare single-goal exploration with this one."),
+    actor_goals: Optional[str] = typer.Option(None, metavar="single", help="Compare mixed actor goals with these."),
+    entropy: Optional[str] = typer.Option(None, metavar="|".join(ENTROPY_MODES),
+                                          help="Compare the preset's entropy setting with this one."),
     grid: Optional[str] = typer.Option(None, help="Comma-separated axes to cross with both their values, e.g. "
                                                   "explore,actor-goals (the paper's 2x2 grid)."),
     task: str = typer.Option("spiral", help=f"Task: {', '.join(tasks.TASKS)}."),
     seeds: str = typer.Option("0-4", help="Seeds of every variant, e.g. 0-9 or 3,5,8."),
-    steps: Optional[int] = typer.Option(None, min=1, help="Environment steps per run. [preset's]"),
-    batch_size: Optional[int] = typer.Option(None, min=1, help="Batch size of every run (the critic ablation "
-                                                              "keeps 32). [preset's]"),
-    warmup_steps: Optional[int] = typer.Option(None, min=0, help="Uniform-random transitions before updates, "
-                                                             "in every run. [10000]"),
-    preset: str = typer.Option("default", help="Preset of every run: default or paper."),
+    preset: str = typer.Option("default", metavar="|".join(PRESETS), help="Preset of every run; the settings "
+                                                                          "below override it."),
+    overrides: dict = None,
     group_size: Optional[int] = typer.Option(None, min=1, help="Seeds batched into one program. "
                                                                "[all on a GPU; on a CPU seeds/jobs, at most 5]"),
     jobs: Optional[int] = typer.Option(None, min=1, help="Worker processes for the groups. [number of cores]"),
-    backend: str = typer.Option("local", help="Where groups run: 'local' processes or 'ray' tasks."),
+    backend: str = typer.Option("local", metavar="local|ray",
+                                help="Where groups run: 'local' processes or 'ray' tasks."),
     out: Optional[Path] = typer.Option(None, help="Ablation directory. [ablations/NAME]"),
     force: bool = typer.Option(False, "--force", help="Overwrite the ablation directory if it exists."),
     resume: bool = typer.Option(False, "--resume", help="Continue an ablation: finished runs are kept, "
@@ -543,8 +573,7 @@ def ablate(
     if resume and force:
         fail("--resume and --force exclude each other")
     try:
-        base = sgcrl_mini.make_config(preset, task=task, env_steps=steps, batch_size=batch_size,
-                                      warmup_steps=warmup_steps)
+        base = sgcrl_mini.make_config(preset, task=task, **overrides)
         check_budget(base)
         variants = analysis.ablation_variants(base, varied)
         # Every worker busy: the variants' groups together fill the workers.
@@ -654,7 +683,7 @@ def plot(
             runs = {variant: found for variant, found in runs.items() if found}
             if not runs:
                 fail(f"{directory} holds no finished run yet")
-            analysis.plot_comparison(runs, target, title=str(directory))
+            analysis.plot_comparison(runs, target, title=f"{plan['task']}: {directory.resolve().name}")
         elif (directory / "metrics.jsonl").exists() and (directory / "config.json").exists():
             if not (directory / "metrics.jsonl").read_text().strip():
                 fail(f"{directory} has no evaluation yet to plot")

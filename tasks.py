@@ -27,10 +27,13 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from functools import cache
+from typing import TYPE_CHECKING
 
-import jax
-import jax.numpy as jnp
 import numpy as np
+
+if TYPE_CHECKING:
+    import jax
 
 # Layouts (SPEC §1.1): 1 = wall, indexed walls[row, col].
 SPIRAL11X11 = (
@@ -167,23 +170,38 @@ def cell_of(states: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return np.clip(np.floor(states), 0, upper).astype(np.int64)
 
 
+# JAX is imported where the dynamics first run, not with the module: the task table and the command line's help
+# need none of it, and answer at once.
+
+
 def is_blocked(states: jax.Array, walls: jax.Array) -> jax.Array:
     """True where a state lies outside ``[0, H] x [0, W]`` or inside a wall cell. (..., 2) -> (...)."""
+    import jax.numpy as jnp
+
     height, width = walls.shape
     outside = (states < 0).any(-1) | (states[..., 0] > height) | (states[..., 1] > width)
     cells = jnp.clip(jnp.floor(states), 0, jnp.array(walls.shape) - 1).astype(jnp.int32)
     return outside | (walls[cells[..., 0], cells[..., 1]] == 1)
 
 
-@jax.jit
 def slide(walls: jax.Array, states: jax.Array, actions: jax.Array) -> jax.Array:
     """One step of SPEC §1.3 after the noise: 10 substeps of dt = 0.1; in each, axis 0 then axis 1 moves by
-    ``dt * action`` and the move is kept only if it is not blocked (per-axis wall sliding). (N, 2) -> (N, 2)."""
+    ``dt * action`` and the move is kept only if it is not blocked (per-axis wall sliding). (N, 2) -> (N, 2).
+    Traced inside the fused rollout; :func:`jitted_slide` compiles it for :meth:`PointMaze.step`."""
+    import jax.numpy as jnp
+
     for _ in range(PointMaze.substeps):
         for axis in (0, 1):
             tentative = states.at[:, axis].add(PointMaze.dt * actions[:, axis])
             states = jnp.where(is_blocked(tentative, walls)[:, None], states, tentative)
     return states
+
+
+@cache
+def jitted_slide():
+    import jax
+
+    return jax.jit(slide)
 
 
 def free_cells(walls: np.ndarray) -> np.ndarray:
@@ -251,8 +269,10 @@ class PointMaze:
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, 2)
         actions = np.clip(actions + self.draw_noise(), -1.0, 1.0)
+        import jax
+
         with jax.enable_x64(True):  # float64 dynamics (module docstring)
-            states = np.asarray(slide(self.walls, self.states, actions), dtype=np.float64)
+            states = np.asarray(jitted_slide()(self.walls, self.states, actions), dtype=np.float64)
         self.states = states
         reached = np.linalg.norm(self.goals - states, axis=-1) < self.task.success_radius
         return states.copy(), reached

@@ -29,12 +29,40 @@ def test_help_lists_the_commands():
     assert "train" in result.stdout and "tasks" in result.stdout
 
 
-def test_train_help_names_the_options():
+def test_train_help_documents_every_config_field_with_its_values_from_config():
+    import dataclasses
+    import re
+
+    import config
+
     result = sgcrl_mini("train", "--help")
     assert result.returncode == 0
-    for option in ("--seed", "--steps", "--explore", "--updates-per-env-step", "--batch-size", "--num-envs",
-                   "--eval-every", "--out", "--preset", "--force"):
-        assert option in result.stdout
+    text = " ".join(result.stdout.split())  # rich wraps lines
+    for option in ("--seed", "--seeds", "--out", "--preset", "--force", "--resume", "--jobs"):
+        assert option in text
+    paper, default = config.make_config("paper"), config.make_config("default")
+    for field in dataclasses.fields(config.Config):
+        if field.name in ("task", "seed"):
+            continue
+        flag = "--steps" if field.name == "env_steps" else "--" + field.name.replace("_", "-")
+        shown = lambda c: ",".join(map(str, v)) if isinstance(v := getattr(c, field.name), tuple) else str(v)
+        first_words = " ".join(field.metadata["help"].split()[:3])
+        values = (f"[default: {shown(default)}]" if shown(paper) == shown(default)
+                  else f"[paper preset: {shown(paper)}; default preset: {shown(default)}]")
+        assert re.search(re.escape(flag) + r" \S+ " + re.escape(first_words) + r".*?" + re.escape(values), text), (
+            f"{flag}: its help, from Config, with {values}")
+    assert "--entropy off|adaptive|fixed" in text and "--explore single|multi" in text
+
+
+def test_help_and_the_task_table_answer_without_importing_jax():
+    code = ("import sys, cli\n"
+            "try:\n    cli.app(['train', '--help'])\nexcept SystemExit:\n    pass\n"
+            "try:\n    cli.app(['tasks'])\nexcept SystemExit:\n    pass\n"
+            "print('jax imported' if 'jax' in sys.modules else 'no jax')")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            env={"COLUMNS": "200", "PATH": "", "PYTHONPATH": str(__import__("pathlib").Path(
+                                __file__).parents[1])})
+    assert result.stdout.strip().splitlines()[-1] == "no jax", result.stderr
 
 
 def test_tasks_table_shows_the_spiral_and_its_single_goal():
@@ -51,7 +79,7 @@ def test_tasks_table_shows_the_spiral_and_its_single_goal():
     (["train", "spiral", "--critic", "mlp"], "critic must be one of inner, monolithic"),
     (["train", "spiral", "--steps", "0"], "--steps"),
     (["train", "spiral", "--steps", "ten"], "--steps"),
-    (["train", "spiral", "--batch-size", "1"], "--batch-size"),
+    (["train", "spiral", "--batch-size", "1"], "--batch-size must be >= 2"),
     (["train", "spiral", "--hidden", "256,x"], "--hidden must be comma-separated positive integers"),
     (["train", "spiral", "--updates-per-env-step", "0"], "--updates-per-env-step must be > 0"),
     (["train", "spiral", "--batch-size", "20000"], "lower --batch-size or raise --warmup-steps"),
@@ -124,3 +152,17 @@ def test_resume_takes_the_task_from_the_run_directory(tmp_path):
     assert result.returncode == 0, result.stderr
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["task"] == "open" and summary["env_steps"] == 3200 and summary["finished"]
+
+
+def test_the_set_up_installs_jupyterlab_and_every_notebook_is_one_it_opens():
+    from pathlib import Path
+
+    import nbformat
+
+    lab = Path(sys.executable).with_name("jupyter-lab")
+    result = subprocess.run([str(lab), "--version"], capture_output=True, text=True)
+    assert result.returncode == 0 and int(result.stdout.split(".")[0]) >= 4
+    notebooks = sorted((Path(__file__).parents[1] / "notebooks").glob("*.ipynb"))
+    assert len(notebooks) == 6
+    for path in notebooks:
+        nbformat.validate(nbformat.read(path, as_version=4))

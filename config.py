@@ -1,0 +1,140 @@
+"""The configuration of a run: the hyperparameters of ``tab:hyperparameters`` and the presets.
+
+``Config`` is the one source of truth for every setting: its fields' defaults are the paper's, their help
+strings are what ``sgcrl-mini train --help`` prints, and ``PRESETS`` holds the values a preset changes. This
+module needs no JAX, so the command line can document itself at once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import tasks
+
+
+def _param(default: Any, help: str) -> Any:
+    return field(default=default, metadata={"help": help})
+
+
+CRITICS = ("inner", "monolithic")
+EXPLORE_MODES = ("single", "multi")
+ACTOR_GOALS = ("mixed", "single")
+ENTROPY_MODES = ("off", "adaptive", "fixed")
+BATCH_MODES = ("iid", "episodes")
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything that defines a run. The defaults are the paper's (``tab:hyperparameters``, SPEC §3-§5)."""
+
+    task: str = _param("spiral", "Task name (see `sgcrl-mini tasks`).")
+    seed: int = _param(0, "Seed of everything: network init, sampling, environment noise.")
+    env_steps: int = _param(2_000_000, "Environment steps to train for, all parallel envs together.")
+    num_envs: int = _param(4, "Parallel environments collecting in lockstep (the release runs 4 actors).")
+    actor_lag: int = _param(0, "Emulate asynchronous actors: env i collects with the policy of i mod "
+                               "(actor_lag + 1) rounds ago.")
+    explore: str = _param("single", "Goal of each exploration episode: 'single' = s* (SGCRL), 'multi' = sampled.")
+    actor_goals: str = _param("mixed", "Actor-loss goals: 'mixed' = half future, half rolled; 'single' = s*.")
+    critic: str = _param("inner", "Critic: 'inner' = φ(s,a)·ψ(g); 'monolithic' = one MLP Q(s,a,g).")
+    entropy: str = _param("off", "Entropy coefficient α: 'off' = 0 as released; 'adaptive' = target entropy 0 "
+                                 "(the paper's text); 'fixed' = 1 (log α = 0, as the release's comment reads).")
+    batch_size: int = _param(256, "Minibatch size B: rows of the B×B logits matrix.")
+    batches: str = _param("iid", "Rows of a batch: 'iid' = each its own episode and time; 'episodes' = each "
+                                 "fused call walks B episodes through consecutive times, as the release does.")
+    learning_rate: float = _param(3e-4, "Adam learning rate (critic, actor and α).")
+    adam_eps: float = _param(1e-7, "Adam epsilon (the release's 1e-7, not optax's 1e-8).")
+    gamma: float = _param(0.99, "Discount γ: future goals are s_{t+Δ} with Δ ~ Geom(1-γ), truncated.")
+    hidden: tuple[int, ...] = _param((256, 256), "Hidden layer sizes of φ, ψ and the policy.")
+    repr_dim: int = _param(64, "Dimension of the representations φ(s,a) and ψ(g).")
+    logsumexp_coef: float = _param(0.01, "Weight of the logsumexp² regulariser in the critic loss.")
+    warmup_steps: int = _param(10_000, "Uniform-random transitions collected before the first update.")
+    buffer_steps: int = _param(1_000_000, "Replay capacity in transitions (whole episodes, FIFO).")
+    updates_per_env_step: float = _param(1.0, "Gradient updates per environment step (the replay ratio).")
+    updates_per_call: int = _param(50, "Updates fused into one jitted call with lax.scan (speed only).")
+    refresh_every: int = _param(0, "Env steps of an episode between the learner's updates, so that successive "
+                                   "policies drive one episode (the release's actors refresh every step); "
+                                   "0 = collect whole episodes, then update.")
+    eval_every: int = _param(10_000, "Evaluate the deterministic policy on s* every this many env steps.")
+    eval_episodes: int = _param(10, "Episodes per evaluation.")
+    checkpoint_every: int = _param(100_000, "Write a checkpoint every this many env steps (and at the end).")
+
+    def __post_init__(self):
+        choices = {"explore": EXPLORE_MODES, "actor_goals": ACTOR_GOALS, "critic": CRITICS, "entropy": ENTROPY_MODES,
+                   "batches": BATCH_MODES}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}")
+        task = tasks.get_task(self.task)
+        positive = ["env_steps", "num_envs", "batch_size", "repr_dim", "updates_per_call", "eval_every",
+                    "eval_episodes", "checkpoint_every", "buffer_steps"]
+        for name in positive:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+                raise ValueError(f"{name} must be a positive integer; got {value!r}")
+        if self.batch_size < 2:
+            raise ValueError(f"batch_size must be >= 2 (the B×B logits need negatives); got {self.batch_size!r}")
+        if not self.hidden or any(not isinstance(h, int) or h <= 0 for h in self.hidden):
+            raise ValueError(f"hidden must be positive integers; got {self.hidden!r}")
+        if isinstance(self.refresh_every, bool) or not isinstance(self.refresh_every, int) or \
+                not 0 <= self.refresh_every <= task.episode_length:
+            raise ValueError(f"refresh_every must be an integer in [0, {task.episode_length}] (the episode length); "
+                             f"got {self.refresh_every!r}")
+        if self.warmup_steps < 0:
+            raise ValueError(f"warmup_steps must be >= 0; got {self.warmup_steps!r}")
+        if not isinstance(self.actor_lag, int) or not 0 <= self.actor_lag < self.num_envs:
+            raise ValueError(f"actor_lag must be an integer in [0, num_envs); got {self.actor_lag!r}")
+        if not 0 < self.gamma < 1:
+            raise ValueError(f"gamma must be in (0, 1); got {self.gamma!r}")
+        if not self.learning_rate > 0 or not self.adam_eps > 0:
+            raise ValueError("learning_rate and adam_eps must be > 0")
+        if not self.updates_per_env_step > 0:
+            raise ValueError(f"updates_per_env_step must be > 0; got {self.updates_per_env_step!r}")
+        if self.buffer_steps < self.warmup_steps:
+            raise ValueError(f"buffer_steps ({self.buffer_steps}) must be >= warmup_steps ({self.warmup_steps})")
+        round_steps = self.num_envs * task.episode_length
+        first_update = max(math.ceil(self.warmup_steps / round_steps), 1) * round_steps
+        if self.batch_size > min(first_update, self.buffer_steps):
+            raise ValueError(f"batch_size ({self.batch_size}) is larger than the {first_update} transitions the "
+                             "buffer holds at the first update; lower batch_size or raise warmup_steps")
+
+    @classmethod
+    def help(cls, name: str) -> str:
+        return next(f.metadata["help"] for f in dataclasses.fields(cls) if f.name == name)
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_json(cls, data: dict) -> Config:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown config fields: {', '.join(sorted(unknown))}")
+        data = dict(data)
+        if "hidden" in data:
+            data["hidden"] = tuple(data["hidden"])
+        return cls(**data)
+
+
+# `paper` is tab:hyperparameters exactly: one update of batch 256 per environment step. `default` changes only
+# engineering knobs (parallel envs, replay ratio, batch size, network width) and the entropy option, which make
+# the same algorithm cheaper on a CPU; BENCHMARKS.md records the measurements behind each. Batch 32 and 8M env
+# steps (about 10 minutes on one core): on the spiral, seeds 0-4 reached evaluation success >= 0.9 in four of
+# five, in a median of 454 s, against two of five within 20 minutes at batch 64 and one within 31 minutes at
+# batch 256; batch 16 did worse again; over seeds 0-9 at batch 32, five of ten (section 3).
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+    "default": {"num_envs": 16, "updates_per_env_step": 0.25, "hidden": (64, 64), "batch_size": 32,
+                "entropy": "adaptive", "env_steps": 8_000_000},
+}
+
+
+def make_config(preset: str = "default", **overrides: Any) -> Config:
+    """The preset's config with ``overrides`` applied (``None`` values are ignored)."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; allowed: {', '.join(PRESETS)}")
+    values = {**PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None}}
+    return Config(**values)
