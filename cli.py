@@ -312,7 +312,8 @@ def execute_plan(sgcrl_mini, plan: dict, config, out: Path, workers: int, backen
              f"{min(workers, len(jobs)) if backend == 'local' else workers} {backend} worker(s)")
     console.print(f"[bold]sgcrl-mini[/] {label}[cyan]{config.task}[/], seeds {launch.seeds_label(plan['seeds'])}: "
                   f"{where}" + (f", {done} finished already" if done else "") + f" -> {out}")
-    display = Display(config.env_steps, plan["seeds"])
+    display = Display(config.env_steps, plan["seeds"], tasks.get_task(config.task),
+                      min(steps_done(dir_of(seed)) for seed in plan["seeds"]))
     stop = {"requested": False}
     try:
         with stop_on_ctrl_c(display, stop), display.live():
@@ -355,30 +356,62 @@ def progress_of_loop(p) -> dict:
     return {"seed": p.seed, "env_steps": p.env_steps, "episodes": p.episodes, "eval_success": p.eval_success,
             "cells_visited": p.cells_visited, "closest": p.closest_goal_distance_cells,
             "first_success_episode": p.first_success_episode, "accuracy": p.metrics.get("categorical_accuracy"),
-            "wall_s": p.wall_s}
+            "wall_s": p.wall_s, "visited": p.visited, "eval_path": p.eval_path}
+
+
+def clock(seconds: float) -> str:
+    seconds = int(seconds)
+    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
+def maze_map(task, visited, path):
+    """The maze drawn in the terminal, two characters a cell: walls grey, the cells training has visited
+    shaded blue, the cells of the last evaluation's path marked in yellow, the start S and the goal s*."""
+    import numpy as np
+    from rich.text import Text
+
+    walls = task.walls
+    flat = lambda state: tuple(tasks.cell_of(np.asarray(state), walls.shape))  # noqa: E731
+    on_path = {flat(state) for state in path} if path is not None else set()
+    text = Text()
+    for row in range(walls.shape[0]):
+        for col in range(walls.shape[1]):
+            cell = (row, col)
+            shade = " on blue" if visited is not None and visited[row * walls.shape[1] + col] else ""
+            if walls[cell]:
+                text.append("  ", style="on grey35")
+            elif cell == flat(task.goal):
+                text.append("s*", style="bold red" + shade)
+            elif cell == flat(task.start):
+                text.append("S ", style="bold green" + shade)
+            elif cell in on_path:
+                text.append("::", style="bold yellow" + shade)
+            else:
+                text.append("  ", style=shade.strip())
+        text.append("\n")
+    text.append("blue: visited in training   ", style="dim")
+    text.append("::", style="bold yellow")
+    text.append(": last evaluation   S: start   s*: the single goal", style="dim")
+    return text
 
 
 class Display:
-    """The live view of one or many seeds: a bar of env steps with the time remaining, and a row per seed with
-    the evaluation success on s*, cells visited, the closest approach to s* (maze cells) and the first
-    successful episode. Without a terminal (a pipe, nohup, a cluster job), one plain line every 10 seconds."""
+    """The live view of one or many seeds: a bar of env steps with the run's elapsed time (across resumes) and
+    the time remaining, a row per seed with the evaluation success on s*, cells visited (object cells for a
+    Sawyer task), the closest approach to s* (maze cells) and the first successful episode, and for one seed
+    on a maze a map of the cells visited and the last evaluation's path. Without a terminal (a pipe, nohup, a
+    cluster job), one plain line every 10 seconds."""
 
     plain_every_s = 10.0
 
-    def __init__(self, env_steps: int, seeds: list[int]):
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
+    def __init__(self, env_steps: int, seeds: list, task=None, done: int = 0):
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-        self.seeds, self.rows, self.note = seeds, {}, ""
+        self.seeds, self.rows, self.note, self.task = seeds, {}, "", task
         self.bar = Progress(TextColumn("env steps per seed"), BarColumn(), MofNCompleteColumn(),
-                            TimeElapsedColumn(), TextColumn("remaining"), TimeRemainingColumn(), console=console)
-        self.task = self.bar.add_task("train", total=env_steps)
+                            TextColumn("elapsed {task.fields[elapsed]}  remaining"), TimeRemainingColumn(),
+                            console=console)
+        self.bar_task = self.bar.add_task("train", total=env_steps, completed=done, elapsed=clock(0))
         self.last_plain = 0.0
 
     def live(self):
@@ -396,7 +429,9 @@ class Display:
                 row = row if isinstance(row, dict) else progress_of_loop(row)
                 self.rows[row["seed"]] = row
         if self.rows:
-            self.bar.update(self.task, completed=min(r["env_steps"] for r in self.rows.values()))
+            wall_s = max(r.get("wall_s") or 0.0 for r in self.rows.values())
+            self.bar.update(self.bar_task, completed=min(r["env_steps"] for r in self.rows.values()),
+                            elapsed=clock(wall_s))
         if not console.is_terminal and time.monotonic() - self.last_plain >= self.plain_every_s:
             self.last_plain = time.monotonic()
             print(self.plain_line(), flush=True)
@@ -404,15 +439,21 @@ class Display:
     def plain_line(self) -> str:
         parts = [f"seed {r['seed']}: {r['env_steps']:,} env steps, eval {fmt(r['eval_success'])}, "
                  f"{r['cells_visited']} cells, closest {fmt(r['closest'])}" for r in self.rows.values()]
-        return " | ".join(parts) if parts else "starting"
+        if not parts:
+            return "starting"
+        remaining = self.bar.tasks[0].time_remaining
+        when = f"elapsed {self.bar.tasks[0].fields['elapsed']}, remaining " + (
+            clock(remaining) if remaining is not None else "-")
+        return when + " | " + " | ".join(parts)
 
     def __rich__(self):
         from rich.console import Group
         from rich.text import Text
 
+        sawyer = self.task is not None and not isinstance(self.task, tasks.MazeTask)
         table = Table(box=None, pad_edge=False)
-        for column in ("seed", "env steps", "eval success", "cells visited", "closest to s*", "first success",
-                       "critic accuracy"):
+        for column in ("seed", "env steps", "eval success", "object cells" if sawyer else "cells visited",
+                       "closest to s*", "first success", "critic accuracy"):
             table.add_column(column, justify="right")
         for seed in self.seeds:
             r = self.rows.get(seed)
@@ -422,7 +463,11 @@ class Display:
             first = r["first_success_episode"]
             table.add_row(str(seed), f"{r['env_steps']:,}", fmt(r["eval_success"]), str(r["cells_visited"]),
                           fmt(r["closest"]), f"{first:,}" if first is not None else "-", fmt(r["accuracy"]))
-        return Group(self.bar, table, Text(self.note)) if self.note else Group(self.bar, table)
+        parts = [self.bar, table]
+        if isinstance(self.task, tasks.MazeTask) and len(self.seeds) == 1 and self.rows:
+            row = next(iter(self.rows.values()))
+            parts.append(maze_map(self.task, row.get("visited"), row.get("eval_path")))
+        return Group(*parts, Text(self.note)) if self.note else Group(*parts)
 
 
 @contextmanager
@@ -447,7 +492,8 @@ def execute(sgcrl_mini, config, run_dir: Path, resume: bool) -> dict:
     exit codes."""
     verb = "resuming" if resume else "training"
     console.print(f"[bold]sgcrl-mini[/] {verb} [cyan]{config.task}[/] (seed {config.seed}) -> {run_dir}")
-    display = Display(config.env_steps, [config.seed])
+    display = Display(config.env_steps, [config.seed], tasks.get_task(config.task),
+                      steps_done(run_dir) if resume else 0)
     stop = {"requested": False}
     try:
         with stop_on_ctrl_c(display, stop), display.live():

@@ -645,6 +645,8 @@ class Progress(NamedTuple):
     wall_s: float
     env_steps_per_s: float
     updates_per_s: float
+    visited: np.ndarray  # (num_cells,) bool: the cells the training episodes have visited
+    eval_path: np.ndarray | None  # (T + 1, obs_dim): the first episode of the last evaluation, if any
 
 
 def same_run(config: Config, saved: Config) -> None:
@@ -689,6 +691,7 @@ class SeedRun:
         rows = (self.counters.metrics_rows, self.counters.episode_rows) if resume else None
         self.logs = rundir.RunLogs(self.run_dir, config.to_json(), rows)
         self.visited = np.array(self.arrays.pop("visited"))
+        self.eval_path = None
 
     def record_round(self, batch: Episodes) -> None:
         """Count a round's episodes (the first to reach s* is the first success), mark the cells they visited
@@ -724,7 +727,8 @@ class SeedRun:
         counters = self.counters
         counters.last_eval = eval_metrics(self.task, self.eval_envs, episodes)
         counters.best_eval_success = max(counters.best_eval_success, counters.last_eval["eval/success"])
-        self.logs.write_evaluation(self.metrics_row(wall_s), episodes.observations[0])
+        self.eval_path = episodes.observations[0]
+        self.logs.write_evaluation(self.metrics_row(wall_s), self.eval_path)
         counters.metrics_rows += 1
         counters.window_episodes = counters.window_successes = 0
 
@@ -762,7 +766,8 @@ class SeedRun:
             cells_visited=exploration["train/cells_visited"],
             closest_goal_distance_cells=exploration["train/closest_goal_distance_cells"],
             metrics=counters.last_metrics, wall_s=wall_s, env_steps_per_s=counters.env_steps / max(wall_s, 1e-9),
-            updates_per_s=counters.updates / max(wall_s, 1e-9))
+            updates_per_s=counters.updates / max(wall_s, 1e-9), visited=self.visited.copy(),
+            eval_path=self.eval_path)
 
     def summary(self, wall_s: float) -> dict:
         counters = self.counters

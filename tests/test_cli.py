@@ -166,3 +166,45 @@ def test_the_set_up_installs_jupyterlab_and_every_notebook_is_one_it_opens():
     assert len(notebooks) == 6
     for path in notebooks:
         nbformat.validate(nbformat.read(path, as_version=4))
+
+
+def test_the_live_view_maps_the_cells_visited_and_the_last_evaluation_path():
+    import numpy as np
+
+    import cli
+    import tasks
+
+    task = tasks.get_task("u-maze")
+    walls, width = task.walls, task.walls.shape[1]
+    free = [tuple(cell) for cell in np.argwhere(walls == 0)]
+    start, goal = tuple(tasks.cell_of(np.array(task.start), walls.shape)), tuple(
+        tasks.cell_of(np.array(task.goal), walls.shape))
+    others = [cell for cell in free if cell not in (start, goal)]
+    path_cell, visited_cell, unvisited_cell = others[0], others[1], others[2]
+    visited = np.zeros(walls.size, bool)
+    for cell in (start, path_cell, visited_cell):
+        visited[cell[0] * width + cell[1]] = True
+    text = cli.maze_map(task, visited, np.array([task.start, np.add(path_cell, 0.5)]))
+    lines = text.plain.split("\n")
+
+    def drawn(cell):
+        offset = sum(len(line) + 1 for line in lines[:cell[0]]) + 2 * cell[1]
+        styles = " ".join(str(span.style) for span in text.spans if span.start <= offset < span.end)
+        return lines[cell[0]][2 * cell[1]:2 * cell[1] + 2], styles
+
+    assert drawn(start)[0] == "S " and drawn(goal)[0] == "s*" and drawn(path_cell)[0] == "::"
+    assert "on blue" in drawn(visited_cell)[1] and drawn(visited_cell)[0] == "  "
+    assert "on blue" not in drawn(unvisited_cell)[1] and drawn(unvisited_cell)[0] == "  "
+    wall = tuple(np.argwhere(walls == 1)[0])
+    assert "grey" in drawn(wall)[1]
+
+
+def test_a_resumed_run_s_bar_starts_at_its_steps_and_its_elapsed_time_goes_on():
+    import cli
+    import tasks
+
+    display = cli.Display(40_000, [0], tasks.get_task("open"), done=20_000)
+    assert display.bar.tasks[0].completed == 20_000
+    display.update([{"seed": 0, "env_steps": 21_000, "episodes": 420, "eval_success": 1.0, "cells_visited": 16,
+                     "closest": 0.0, "first_success_episode": 3, "accuracy": 0.5, "wall_s": 3_725.0}])
+    assert display.bar.tasks[0].completed == 21_000 and display.bar.tasks[0].fields["elapsed"] == "1:02:05"
