@@ -87,9 +87,10 @@ def config_options(exclude: tuple[str, ...] = ("task", "seed")):
         values = set(by_preset.values())
         default = (f"[default: {values.pop()}]" if len(values) == 1
                    else "[" + "; ".join(f"{preset} preset: {v}" for preset, v in by_preset.items()) + "]")
-        kind = {int: int, float: float}.get(types[name], str)
+        kind = {int: int, float: float, bool: bool}.get(types[name], str)
+        flag = config_flag(name) + (f"/--no-{config_flag(name)[2:]}" if kind is bool else "")
         metavar = "|".join(choices[name]) if name in choices else "SIZES" if name == "hidden" else None
-        info = typer.Option(None, config_flag(name), help=f"{Config.help(name)} {default}",
+        info = typer.Option(None, flag, help=f"{Config.help(name)} {default}",
                             metavar=metavar, show_default=False, rich_help_panel="Settings (saved in config.json)")
         return inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=info, annotation=Optional[kind])
 

@@ -8,6 +8,7 @@ module needs no JAX, so the command line can document itself at once.
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -60,6 +61,8 @@ class Config:
     eval_every: int = _param(10_000, "Evaluate the deterministic policy on s* every this many env steps.")
     eval_episodes: int = _param(10, "Episodes per evaluation.")
     checkpoint_every: int = _param(100_000, "Write a checkpoint every this many env steps (and at the end).")
+    tensorboard: bool = _param(False, "Also write metrics.jsonl's rows as TensorBoard event files in "
+                                      "RUN_DIR/tensorboard (the tensorboard extra).")
 
     def __post_init__(self):
         choices = {"explore": EXPLORE_MODES, "actor_goals": ACTOR_GOALS, "critic": CRITICS, "entropy": ENTROPY_MODES,
@@ -74,6 +77,8 @@ class Config:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
                 raise ValueError(f"{name} must be a positive integer; got {value!r}")
+        if self.tensorboard and importlib.util.find_spec("tensorboard") is None:
+            raise ValueError("tensorboard needs TensorBoard: pip install -e '.[tensorboard]'")
         if self.batch_size < 2:
             raise ValueError(f"batch_size must be >= 2 (the B×B logits need negatives); got {self.batch_size!r}")
         if not self.hidden or any(not isinstance(h, int) or h <= 0 for h in self.hidden):

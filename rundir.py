@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import sys
 import zipfile
 from pathlib import Path
@@ -110,6 +111,7 @@ def prepare_run_dir(run_dir: Path, force: bool) -> None:
                                   "--force to overwrite it, or --out to choose another")
         for name in RUN_FILES + ("group.json",):
             (run_dir / name).unlink(missing_ok=True)
+        shutil.rmtree(run_dir / "tensorboard", ignore_errors=True)
         for seed_dir in run_dir.glob("seed*"):  # the seeds of a group
             if (seed_dir / "config.json").exists():
                 prepare_run_dir(seed_dir, force=True)
@@ -149,9 +151,12 @@ class RunLogs:
         self.episodes_file = open(run_dir / "episodes.csv", "a", newline="")
         self.episodes = csv.writer(self.episodes_file)
         self.files = (self.metrics, self.trajectories, self.episodes_file)
+        self.tensorboard = TensorBoardEvents(run_dir / "tensorboard") if config.get("tensorboard") else None
 
     def write_evaluation(self, row: dict, trajectory: np.ndarray) -> None:
         self.metrics.write(json.dumps(row) + "\n")
+        if self.tensorboard is not None:
+            self.tensorboard.write(row)
         self.trajectories.write(json.dumps({"env_steps": row["env_steps"],
                                             "states": np.round(trajectory, 3).tolist()}) + "\n")
         for f in self.files:  # visible at once to anyone watching the run
@@ -166,6 +171,34 @@ class RunLogs:
     def close(self) -> None:
         for f in self.files:
             f.close()
+        if self.tensorboard is not None:
+            self.tensorboard.close()
+
+
+class TensorBoardEvents:
+    """The rows of ``metrics.jsonl`` as TensorBoard scalars, under the same names, at step = env steps (the
+    ``tensorboard`` extra; ``tensorboard --logdir runs`` shows every run). A resumed run appends a new event
+    file; rows past its checkpoint that a crash left behind are not repeated in metrics.jsonl, but TensorBoard
+    may still show them."""
+
+    def __init__(self, directory: Path):
+        from tensorboard.summary.writer.event_file_writer import EventFileWriter
+
+        self.writer = EventFileWriter(str(directory))
+
+    def write(self, row: dict) -> None:
+        import time
+
+        from tensorboard.compat.proto.event_pb2 import Event
+        from tensorboard.compat.proto.summary_pb2 import Summary
+
+        values = [Summary.Value(tag=name, simple_value=float(value)) for name, value in row.items()
+                  if name != "env_steps" and isinstance(value, (int, float)) and not isinstance(value, bool)]
+        self.writer.add_event(Event(wall_time=time.time(), step=row["env_steps"], summary=Summary(value=values)))
+        self.writer.flush()
+
+    def close(self) -> None:
+        self.writer.close()
 
 
 def last_row(run_dir: Path) -> dict | None:

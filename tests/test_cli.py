@@ -208,3 +208,24 @@ def test_a_resumed_run_s_bar_starts_at_its_steps_and_its_elapsed_time_goes_on():
     display.update([{"seed": 0, "env_steps": 21_000, "episodes": 420, "eval_success": 1.0, "cells_visited": 16,
                      "closest": 0.0, "first_success_episode": 3, "accuracy": 0.5, "wall_s": 3_725.0}])
     assert display.bar.tasks[0].completed == 21_000 and display.bar.tasks[0].fields["elapsed"] == "1:02:05"
+
+
+def test_tensorboard_events_hold_the_rows_of_metrics_jsonl_and_force_removes_them(tmp_path):
+    pytest.importorskip("tensorboard", reason="the tensorboard extra is not installed")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run_dir = tmp_path / "run"
+    assert sgcrl_mini("train", "open", "--out", str(run_dir), *TINY).returncode == 0
+    assert not (run_dir / "tensorboard").exists()  # only when asked
+    assert sgcrl_mini("train", "open", "--out", str(run_dir), "--force", "--tensorboard", *TINY).returncode == 0
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    events = EventAccumulator(str(run_dir / "tensorboard"))
+    events.Reload()
+    numeric = {k for row in rows for k, v in row.items()
+               if k != "env_steps" and isinstance(v, (int, float)) and not isinstance(v, bool)}
+    assert set(events.Tags()["scalars"]) == numeric and "eval/success" in numeric
+    for name in ("eval/success", "train/critic_loss", "train/cells_visited"):
+        logged = [(e.step, e.value) for e in events.Scalars(name)]
+        assert logged == [(row["env_steps"], pytest.approx(row[name])) for row in rows]
+    assert sgcrl_mini("train", "open", "--out", str(run_dir), "--force", *TINY).returncode == 0
+    assert not (run_dir / "tensorboard").exists()  # --force leaves nothing of the old run
