@@ -215,9 +215,7 @@ def test_tensorboard_events_hold_the_rows_of_metrics_jsonl_and_force_removes_the
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     run_dir = tmp_path / "run"
-    assert sgcrl_mini("train", "open", "--out", str(run_dir), *TINY).returncode == 0
-    assert not (run_dir / "tensorboard").exists()  # only when asked
-    assert sgcrl_mini("train", "open", "--out", str(run_dir), "--force", "--tensorboard", *TINY).returncode == 0
+    assert sgcrl_mini("train", "open", "--out", str(run_dir), "--tensorboard", *TINY).returncode == 0
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     events = EventAccumulator(str(run_dir / "tensorboard"))
     events.Reload()
@@ -228,4 +226,4 @@ def test_tensorboard_events_hold_the_rows_of_metrics_jsonl_and_force_removes_the
         logged = [(e.step, e.value) for e in events.Scalars(name)]
         assert logged == [(row["env_steps"], pytest.approx(row[name])) for row in rows]
     assert sgcrl_mini("train", "open", "--out", str(run_dir), "--force", *TINY).returncode == 0
-    assert not (run_dir / "tensorboard").exists()  # --force leaves nothing of the old run
+    assert not (run_dir / "tensorboard").exists()  # only when asked: --force leaves nothing of the old run
