@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import pytest
+from conftest import JAX_CACHE, ROOT
 
 TINY = ["--steps", "1600", "--num-envs", "4", "--hidden", "16,16", "--batch-size", "8", "--warmup-steps", "400",
         "--eval-every", "800", "--eval-episodes", "2"]
@@ -12,8 +13,7 @@ TINY = ["--steps", "1600", "--num-envs", "4", "--hidden", "16,16", "--batch-size
 
 def sgcrl_mini(*args, cwd=None):
     return subprocess.run([sys.executable, "-m", "cli", *args], capture_output=True, text=True, cwd=cwd,
-                          env={"COLUMNS": "200", "PATH": "", "PYTHONPATH": str(__import__("pathlib").Path(
-                              __file__).parents[1])})
+                          env={"COLUMNS": "200", "PATH": "", "PYTHONPATH": str(ROOT), **JAX_CACHE})
 
 
 def test_version_prints_the_installed_version():
@@ -49,7 +49,7 @@ def test_train_help_documents_every_config_field_with_its_values_from_config():
         first_words = " ".join(field.metadata["help"].split()[:3])
         values = (f"[default: {shown(default)}]" if shown(paper) == shown(default)
                   else f"[paper preset: {shown(paper)}; default preset: {shown(default)}]")
-        assert re.search(re.escape(flag) + r" \S+ " + re.escape(first_words) + r".*?" + re.escape(values), text), (
+        assert re.search(re.escape(flag) + r"( / --no-\S+)? (\S+ )?" + re.escape(first_words) + r".*?" + re.escape(values), text), (
             f"{flag}: its help, from Config, with {values}")
     assert "--entropy off|adaptive|fixed" in text and "--explore single|multi" in text
 
@@ -60,8 +60,7 @@ def test_help_and_the_task_table_answer_without_importing_jax():
             "try:\n    cli.app(['tasks'])\nexcept SystemExit:\n    pass\n"
             "print('jax imported' if 'jax' in sys.modules else 'no jax')")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                            env={"COLUMNS": "200", "PATH": "", "PYTHONPATH": str(__import__("pathlib").Path(
-                                __file__).parents[1])})
+                            env={"COLUMNS": "200", "PATH": "", "PYTHONPATH": str(ROOT), **JAX_CACHE})
     assert result.stdout.strip().splitlines()[-1] == "no jax", result.stderr
 
 
