@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
+from IPython.display import Image, display
 
 import analysis
 import sgcrl_mini as sm
@@ -41,22 +42,43 @@ for name, config in variants.items():
         run_dir = root / name / f"seed{seed}"
         sm.train(dataclasses.replace(config, seed=seed), run_dir)
         runs.setdefault(name, []).append(analysis.read_run(run_dir))
-for name, entry in analysis.summarize(runs).items():
+results = analysis.summarize(runs)
+for name, entry in results.items():
     print(f"{name:16s} final eval success {entry['final_eval_success']:.2f} ± {entry['final_eval_success_se']:.2f}"
           f" | cells visited {entry['cells_visited']:.1f} ± {entry['cells_visited_se']:.1f}")
 
+# %% [markdown]
+# `analysis.plot_comparison` draws the learning curves of every variant, mean ± standard error over the seeds,
+# into a PNG file (as `sgcrl-mini ablate` does): evaluation success on $s^*$, cells visited, and the closest
+# approach to $s^*$ in cells of maze distance.
+
 # %%
 analysis.plot_comparison(runs, root / "comparison.png", title=f"{TASK}: single vs multi-goal exploration")
-plt.figure(figsize=(15, 4))
-plt.imshow(plt.imread(root / "comparison.png"))
-plt.axis("off")
-plt.show()
+# plot_comparison switches pyplot to its file backend, Agg, which shows nothing; back to inline figures:
+# %matplotlib inline
+display(Image(filename=root / "comparison.png"))
+
+# %% [markdown]
+# A run this small does not separate the two in success: on the open room (the CI budget) both variants'
+# deterministic policies reach the far corner, and on the u-maze neither reaches the goal behind the wall
+# within 100k env steps. What differs is exploration. Range-of-difficulties episodes start anywhere in the
+# maze, so they visit every free cell in every seed; single-goal episodes all start at the same state and
+# visit only the cells they get to: all 16 of the open room, but 12 to 15 of the u-maze's 17. RESULTS.md
+# measures the same on the spiral at 100k env steps, where neither succeeds either.
+
+# %%
+single, multi = results["explore=single"], results["explore=multi"]
+free_cells = int((tasks.get_task(TASK).walls == 0).sum())
+assert single["final_eval_success"] == multi["final_eval_success"] == (1.0 if TASK == "open" else 0.0)
+assert multi["cells_visited"] == free_cells and multi["cells_visited_se"] == 0  # every free cell, every seed
+assert single["cells_visited"] == free_cells if TASK == "open" else single["cells_visited"] < free_cells
 
 # %% [markdown]
 # ## ψ-norm maps
 #
 # The paper's appendix (fig. `repr`) plots $\|\psi(g)\|^2$ over goals from an early checkpoint and finds the
-# walls of the environment in it. The same map over the spiral, for a critic trained on random-walk data:
+# walls of the environment in it. The same map over the spiral, for a critic trained on 64 random walks from
+# the start (200 updates at the CI budget, 2,000 at full size), next to the same critic at initialisation:
 
 # %%
 spiral = tasks.get_task("spiral")
@@ -67,21 +89,56 @@ episodes = sm.collect_episodes(envs, lambda s, g, t: rng.uniform(-1, 1, (64, 2))
 buffer = sm.add_episodes(sm.init_buffer(64, 100, 2, 2), episodes.observations, episodes.actions,
                          episodes.commanded_goals)
 state = sm.init_train_state(jax.random.key(0), config, 2, 2)
+grid = np.stack(np.meshgrid(np.linspace(0, 11, 111), np.linspace(0, 11, 111), indexing="ij"), -1)  # (row, col)
+
+
+def psi_norms(critic_params):
+    """‖ψ(g)‖² over the grid of goals. (111, 111)"""
+    g_repr = sm.mlp(critic_params["g_encoder"], jnp.asarray(grid.reshape(-1, 2), jnp.float32))
+    return np.asarray(jnp.sum(g_repr**2, -1)).reshape(grid.shape[:2])
+
+
+def quadratic_fit(values):
+    """The fraction of the variance of ``values`` over the grid that a quadratic in (row, col) explains."""
+    row, col = grid[..., 0].ravel(), grid[..., 1].ravel()
+    basis = np.stack([np.ones_like(row), row, col, row**2, col**2, row * col], 1)
+    residual = values.ravel() - basis @ np.linalg.lstsq(basis, values.ravel(), rcond=None)[0]
+    return 1 - residual.var() / values.var()
+
+
+initial_norms = psi_norms(state.critic_params)
 for i in range(4 if CI else 40):
     state, _ = sm.train_steps(state, buffer, jax.random.key(i), config, 50)
-grid = np.stack(np.meshgrid(np.linspace(0, 11, 111), np.linspace(0, 11, 111), indexing="ij"), -1)
-norms = jnp.sum(sm.mlp(state.critic_params["g_encoder"], jnp.asarray(grid.reshape(-1, 2), jnp.float32))**2, -1)
-fig, ax = plt.subplots(figsize=(5.5, 5))
-image = ax.imshow(np.asarray(norms).reshape(111, 111), extent=(0, 11, 11, 0), cmap="viridis")
-ax.contour(np.kron(spiral.walls, np.ones((10, 10))), levels=[0.5], colors="w", extent=(0, 11, 0, 11),
-           origin="upper")
-fig.colorbar(image, ax=ax, label="‖ψ(g)‖²")
-ax.set_title("goal-representation norms over the spiral (walls in white)")
+norms = psi_norms(state.critic_params)
+fig, axes = plt.subplots(1, 2, figsize=(11, 5))
+for ax, values, title in ((axes[0], initial_norms, "at initialisation"), (axes[1], norms, "after training")):
+    image = ax.imshow(values, extent=(0, 11, 11, 0), cmap="viridis")
+    ax.contour(np.kron(spiral.walls, np.ones((10, 10))), levels=[0.5], colors="w", extent=(0, 11, 0, 11))
+    fig.colorbar(image, ax=ax, label="‖ψ(g)‖²")
+    ax.set_title(f"‖ψ(g)‖² {title}")
+    ax.set_xlabel("col")
+    ax.set_ylabel("row")
+fig.suptitle("goal-representation norms over the spiral (walls in white)")
 plt.show()
+peaks = [tuple(float(x) for x in grid[np.unravel_index(v.argmax(), v.shape)]) for v in (initial_norms, norms)]
+lows = [tuple(float(x) for x in grid[np.unravel_index(v.argmin(), v.shape)]) for v in (initial_norms, norms)]
+print(f"largest ‖ψ(g)‖²: {initial_norms.max():.0f} at initialisation, {norms.max():.0f} after training, at "
+      f"{peaks[1]}; a quadratic in (row, col) explains {quadratic_fit(norms):.1%} of the trained map's variance")
+
+# %% [markdown]
+# At this length of training the map has no walls in it. Like the untrained critic's, it is a smooth bowl in
+# the coordinates, lowest in the top-left corner and highest in the bottom-right one, $(11, 11)$, beyond
+# $s^*$, where no walk went: a quadratic in (row, col) explains more than 99% of its variance. Training has
+# made the bowl steeper, not more detailed.
+
+# %%
+assert quadratic_fit(norms) > 0.99  # a smooth bowl: no walls
+assert peaks == [(11.0, 11.0)] * 2 and lows == [(0.0, 0.0)] * 2 and norms.max() > initial_norms.max()
 
 # %% [markdown]
 # ## Exercises
 # 1. Add `"actor_goals": ["single"]` to the ablation: the paper's 2×2 grid. Which of the four does best here?
 # 2. Run the monolithic critic (`{"critic": ["monolithic"]}`): both critics then use batch 32. Why does the
 #    paper's footnote say the monolithic critic ran out of memory at batch 256?
-# 3. Recompute the ψ-norm map after longer training. Do the walls become clearer?
+# 3. Recompute the ψ-norm map after longer training (`range(400)`), or on the walks of notebook 3 that start
+#    anywhere. Do walls appear?

@@ -4,7 +4,8 @@
 # The paper's harder tasks are Meta-World Sawyer tasks: put a block in a bin, a lid on a box, a peg into a
 # hole, each from one goal state and no reward. Their state is $[\text{hand } xyz, \text{gripper},
 # \text{object}]$ and the goal is an *ideal final state* made by hand: the hand just above the object target,
-# the gripper closed on it (0.4), the object at the target.
+# the gripper closed on it (0.4), the object at the target. In `sawyer-bin` the target is a constant, the
+# bin's centre $(0.12, 0.70, 0.02)$, and the hand's goal is 3 cm above it.
 
 # %% tags=["parameters"]
 import os
@@ -23,31 +24,36 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
+from IPython.display import Image, display
 
 import sgcrl_mini as sm
 import tasks
 
 bin_task = tasks.get_task("sawyer-bin")
-envs = bin_task.make_envs(1, seed=0, render=bool(ctypes.util.find_library("OSMesa") or
-                                                 ctypes.util.find_library("EGL")))
+can_render = bool(ctypes.util.find_library("OSMesa") or ctypes.util.find_library("EGL"))
+envs = bin_task.make_envs(1, seed=0, render=can_render)
 states, goals = envs.reset()
 np.set_printoptions(precision=3, suppress=True)
 print("start state:", states[0])
 print("goal state: ", goals[0])
+assert states.shape == goals.shape == (1, 7)
+assert np.allclose(goals[0, 4:7], (0.12, 0.70, 0.02)) and goals[0, 3] == 0.4  # object at the target, gripper 0.4
+assert np.allclose(goals[0, :3], goals[0, 4:7] + (0, 0, 0.03))  # the hand 3 cm above the object target
 
 # %% [markdown]
 # ## The start, and the goal shown in the simulator
 #
-# To see the goal we move the block to its target through its free joint (the same mechanism as the paper's
-# perturbation test).
+# To see the goal we move the block to its target through its free joint, with `envs.perturb`, the same
+# mechanism as the paper's perturbation test (it moves each env's object by a displacement, in metres). The
+# task's own success rule (`bin_task.success`: the block within 5 cm of its target) then holds.
 
 # %%
-can_render = envs.envs[0].render_mode == "rgb_array"
+start_image = envs.render() if can_render else None
+envs.perturb(goals[:, 4:7] - states[:, 4:7])  # the block from where it starts to its target
+moved = envs.observe()
+print("block now at", moved[0, 4:7], "; success:", bool(bin_task.success(moved, envs.goals)[0]))
+assert np.allclose(moved[:, 4:7], goals[:, 4:7], atol=1e-6) and bin_task.success(moved, envs.goals).all()
 if can_render:
-    start_image = envs.render()
-    env = envs.envs[0]
-    com_offset = env._get_pos_objects() - env.data.qpos[9:12]
-    env._set_obj_xyz(goals[0, 4:7] - com_offset)
     goal_image = envs.render()
     fig, axes = plt.subplots(1, 2, figsize=(9, 4.5))
     for ax, image, title in ((axes[0], start_image, "start"), (axes[1], goal_image, "block placed at the goal")):
@@ -55,14 +61,14 @@ if can_render:
         ax.set_title(title)
         ax.axis("off")
     plt.show()
-    print("success with the block at the goal:", bool(bin_task.success(envs.observe(), envs.goals)[0]))
 else:
     print("no offscreen OpenGL here (install libosmesa6); skipping the images")
 
 # %% [markdown]
 # ## A rollout as a GIF
 #
-# `sgcrl-mini eval RUN --video rollout.gif` renders a trained policy. Here, random actions:
+# `sgcrl-mini eval RUN --video rollout.gif` renders a trained policy. Here, random actions (every fifth
+# frame at the CI budget):
 
 # %%
 if can_render:
@@ -71,25 +77,32 @@ if can_render:
     sm.collect_episodes(envs, lambda s, g, t: rng.uniform(-1, 1, (1, 4)), multi_goal=False, frames=frames)
     gif = Path(tempfile.mkdtemp()) / "random_rollout.gif"
     analysis.frames_gif(frames[:: 5 if CI else 1], gif)
-    print(f"wrote {gif} ({len(frames)} frames)")
+    print(f"wrote {gif} ({len(frames)} frames of {frames[0].shape[1]}x{frames[0].shape[0]} pixels)")
+    assert len(frames) == bin_task.episode_length and gif.read_bytes()[:6] == b"GIF89a"
+    display(Image(filename=gif))
 
 # %% [markdown]
 # ## The exploration metric: object positions
 #
 # The paper counts distinct cells of the object's $xy$ visited during training (fig. `bins-visited`). With
 # random actions the block barely moves, so few cells are visited: the arm must *learn* to push or carry it.
+# Over 40 random episodes (4 at the CI budget) the block moves less than 2 cm from where it starts, in most
+# episodes not at all, and the cells visited are hardly more than those of the starting positions.
 
 # %%
 explore_envs = bin_task.make_envs(EPISODES, seed=1)
-states, _ = explore_envs.reset()
 rng = np.random.default_rng(1)
-visited = set(explore_envs.cells(states).tolist())
-for t in range(bin_task.episode_length):
-    states, _ = explore_envs.step(rng.uniform(-1, 1, (EPISODES, 4)))
-    visited.update(explore_envs.cells(states).tolist())
+episodes = sm.collect_episodes(explore_envs, lambda s, g, t: rng.uniform(-1, 1, (EPISODES, 4)), multi_goal=False)
+block_xy = episodes.observations[:, :, 4:6]  # (EPISODES, T + 1, 2)
+moved_by = np.linalg.norm(block_xy - block_xy[:, :1], axis=-1).max(axis=1)  # farthest from its start, per episode
+visited = set(bin_task.cells(episodes.observations).ravel().tolist())
+starts = set(bin_task.cells(episodes.observations[:, 0]).tolist())
 print(f"{EPISODES} random episodes visited {len(visited)} distinct 1 cm cells of the block's xy; "
-      f"their {EPISODES} starting positions alone account for up to {EPISODES}")
-
+      f"their {EPISODES} starting positions alone account for {len(starts)}")
+print(f"the block moved at most {100 * moved_by.max():.1f} cm from its start (median over episodes "
+      f"{100 * np.median(moved_by):.1f} cm)")
+assert moved_by.max() < 0.02 and np.mean(moved_by < 0.001) > 0.5  # under 2 cm; in most episodes under 1 mm
+assert len(starts) <= len(visited) < len(starts) + EPISODES // 4
 # %% [markdown]
 # ## Exercises
 # 1. Build the goal of `sawyer-box` and check that the lid's goal quaternion is upright, (0.707, 0, 0, 0.707).
