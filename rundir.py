@@ -81,9 +81,9 @@ def save_checkpoint(run_dir: Path, tree: Any, meta: dict) -> None:
     write_json_atomic(run_dir / "checkpoint.json", meta)
 
 
-def load_checkpoint(run_dir: Path, template: Any) -> tuple[Any, dict]:
-    """The pytree saved by ``save_checkpoint`` (shaped like ``template``) and its metadata. A missing,
-    truncated or foreign file raises ValueError with a one-line reason."""
+def read_checkpoint(run_dir: Path) -> tuple[dict[str, np.ndarray], dict]:
+    """The arrays of ``checkpoint.npz`` by name, and its metadata. A missing, truncated or foreign file raises
+    ValueError with a one-line reason."""
     path = Path(run_dir) / "checkpoint.npz"
     if not path.exists():
         raise ValueError(f"no checkpoint in {run_dir} (expected {path})")
@@ -93,6 +93,12 @@ def load_checkpoint(run_dir: Path, template: Any) -> tuple[Any, dict]:
         meta = json.loads(str(arrays.pop("__meta__")))
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
         raise ValueError(f"checkpoint {path} is damaged or not a checkpoint ({type(error).__name__})") from None
+    return arrays, meta
+
+
+def load_checkpoint(run_dir: Path, template: Any) -> tuple[Any, dict]:
+    """The pytree saved by ``save_checkpoint`` (shaped like ``template``) and its metadata."""
+    arrays, meta = read_checkpoint(run_dir)
     return arrays_to_pytree(arrays, template), meta
 
 

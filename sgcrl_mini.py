@@ -79,6 +79,27 @@ def add_episodes(buffer: EpisodeBuffer, observations, actions, commanded_goals) 
     )
 
 
+def stored_episodes(buffer: EpisodeBuffer) -> EpisodeBuffer:
+    """The buffer without its empty slots, as a checkpoint holds it: arrays of ``size`` episodes. The ring fills
+    slots 0, 1, ... and overwrites only once full, so the stored episodes are always the first ``size`` slots."""
+    size = int(buffer.size)
+    return buffer._replace(observations=buffer.observations[:size], actions=buffer.actions[:size],
+                           commanded_goals=buffer.commanded_goals[:size])
+
+
+def restore_buffer(stored: EpisodeBuffer, empty: EpisodeBuffer) -> EpisodeBuffer:
+    """Inverse of ``stored_episodes``: the stored episodes back in the first slots of ``empty``, a buffer of
+    full capacity from ``init_buffer``, so that the empty slots are the same zeros as before."""
+    size = stored.observations.shape[0]
+    return EpisodeBuffer(
+        observations=empty.observations.at[:size].set(stored.observations),
+        actions=empty.actions.at[:size].set(stored.actions),
+        commanded_goals=empty.commanded_goals.at[:size].set(stored.commanded_goals),
+        size=stored.size,
+        insert_at=stored.insert_at,
+    )
+
+
 def future_offsets(key: jax.Array, horizon: jax.Array, gamma: float) -> jax.Array:
     """Δ in {1, ..., horizon} with P(Δ = k) ∝ γ^k: strictly future, truncated at the episode end and
     renormalised (SPEC §3.2, §8 item 5). Inverse CDF of F(k) = (1 - γ^k) / (1 - γ^horizon). Same shape as
@@ -673,17 +694,23 @@ class SeedRun:
         key, key_init = jax.random.split(jax.random.key(config.seed))
         capacity = max(config.buffer_steps // (task.episode_length + 1), config.num_envs)
         initial_state = init_train_state(key_init, config, task.obs_dim, task.action_dim)
+        empty_buffer = init_buffer(capacity, task.episode_length, task.obs_dim, task.action_dim)
         self.arrays = {
             "train_state": initial_state,
             # The policies of the last actor_lag + 1 rounds, newest first: env i collects with lagged_policies[i % n].
             "lagged_policies": [initial_state.policy_params] * (config.actor_lag + 1),
-            "buffer": init_buffer(capacity, task.episode_length, task.obs_dim, task.action_dim),
+            "buffer": empty_buffer,
             "key": jax.random.key_data(key),
             "visited": jnp.zeros(task.num_cells, bool),
         }
         self.counters = Counters(next_eval=config.eval_every, next_checkpoint=config.checkpoint_every)
         if resume:
-            self.arrays, meta = rundir.load_checkpoint(self.run_dir, self.arrays)
+            saved, meta = rundir.read_checkpoint(self.run_dir)
+            # A checkpoint holds the stored episodes only; an older one, without their count, the whole buffer.
+            stored = init_buffer(meta.get("stored_episodes", capacity), task.episode_length, task.obs_dim,
+                                 task.action_dim)
+            self.arrays = rundir.arrays_to_pytree(saved, {**self.arrays, "buffer": stored})
+            self.arrays["buffer"] = restore_buffer(self.arrays["buffer"], empty_buffer)
             same_run(config, Config.from_json(meta["config"]))
             self.counters = Counters(**meta["counters"])
             for name, rng in self.rngs.items():
@@ -752,9 +779,11 @@ class SeedRun:
     def checkpoint(self, arrays: dict, timings: dict, wall_s: float) -> None:
         self.logs.sync()
         self.counters.wall_s, self.counters.timings = wall_s, dict(timings)
+        buffer = stored_episodes(arrays["buffer"])
         meta = {"config": self.config.to_json(), "counters": dataclasses.asdict(self.counters),
-                "rng_states": {name: rng.bit_generator.state for name, rng in self.rngs.items()}}
-        rundir.save_checkpoint(self.run_dir, {**arrays, "visited": self.visited}, meta)
+                "rng_states": {name: rng.bit_generator.state for name, rng in self.rngs.items()},
+                "stored_episodes": int(buffer.size)}
+        rundir.save_checkpoint(self.run_dir, {**arrays, "buffer": buffer, "visited": self.visited}, meta)
 
     def progress(self, wall_s: float) -> Progress:
         counters, exploration = self.counters, self.exploration()

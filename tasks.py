@@ -25,6 +25,7 @@ Facts this module implements (each has a test in ``tests/test_tasks.py``):
 
 from __future__ import annotations
 
+import atexit
 from collections import deque
 from dataclasses import dataclass
 from functools import cache
@@ -414,6 +415,7 @@ class SawyerEnvs:
                      for seed in rng.integers(2**31 - 1, size=num_envs)]
         self.goals = np.zeros((num_envs, task.obs_dim))
         self.single_goals = np.zeros((num_envs, task.obs_dim))
+        self.closes_at_exit = False
 
     def state(self, env) -> np.ndarray:
         """[hand (3), gripper opening (1), object part]: copies, never Meta-World's live views."""
@@ -478,8 +480,24 @@ class SawyerEnvs:
             env._set_obj_xyz(env.data.qpos[9:12].copy() + delta)
 
     def render(self) -> np.ndarray:
-        """An RGB image of env 0, upright (the envs must be made with ``render=True``)."""
-        return np.flipud(self.envs[0].render())  # Meta-World v3's offscreen images come upside down
+        """An RGB image of env 0, upright (the envs must be made with ``render=True``). The envs are closed at
+        exit if not before."""
+        image = np.flipud(self.envs[0].render())  # Meta-World v3's offscreen images come upside down
+        if not self.closes_at_exit:
+            # The first render made the GL context and MuJoCo's exit handler that terminates the EGL display;
+            # exit handlers run last-registered first, so this one frees the context before that.
+            atexit.register(self.close)
+            self.closes_at_exit = True
+        return image
+
+    def close(self) -> None:
+        """Free the renderers' GL contexts now. The envs can outlive every reference of ours (PyOpenGL keeps an
+        import error whose frames hold them), and a context left to the garbage collector is freed at
+        interpreter exit, after the GL modules are torn down: "Exception ignored ... eglGetCurrentContext"."""
+        atexit.unregister(self.close)
+        for env in self.envs:
+            env.close()
+            env.mujoco_renderer = None  # the closed renderer too, so that its context goes now, not at exit
 
 
 Task = MazeTask | SawyerTask

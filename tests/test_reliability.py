@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import rundir
 import sgcrl_mini as sm
 from conftest import rows_without_time, train_cli
 
@@ -102,17 +103,54 @@ def test_sigkill_leaves_a_loadable_checkpoint_and_resume_completes_the_same_run(
     assert_same_run(run_dir, reference)
 
 
+def open_config(**overrides):
+    """A small in-process run of the open maze: 4 envs of 50-step episodes, 200 env steps a round."""
+    return sm.make_config("default", **{"task": "open", "env_steps": 4000, "num_envs": 4, "hidden": (16, 16),
+                                        "batch_size": 8, "warmup_steps": 400, "eval_every": 400,
+                                        "eval_episodes": 2, "checkpoint_every": 10_000, **overrides})
+
+
+def stop_after_eight_rounds(config, run_dir):
+    rounds = iter(range(10_000))
+    part = sm.train(config, run_dir, should_stop=lambda: next(rounds) == 7)
+    assert not part["finished"] and part["env_steps"] == 8 * 200
+
+
 @pytest.mark.parametrize("actor_lag", [0, 3])
 def test_resume_in_process_matches_an_uninterrupted_run(tmp_path, actor_lag):
-    config = sm.make_config("default", task="open", env_steps=4000, num_envs=4, hidden=(16, 16), batch_size=8,
-                            warmup_steps=400, eval_every=400, eval_episodes=2, checkpoint_every=10_000,
-                            actor_lag=actor_lag)
+    config = open_config(actor_lag=actor_lag)
     whole = sm.train(config, tmp_path / "whole")
-    rounds = iter(range(10_000))
-    part = sm.train(config, tmp_path / "part", should_stop=lambda: next(rounds) == 7)
-    assert not part["finished"] and part["env_steps"] == 8 * 200
+    stop_after_eight_rounds(config, tmp_path / "part")
+    assert json.loads((tmp_path / "part" / "checkpoint.json").read_text())["stored_episodes"] == 8 * 4
     resumed = sm.train(config, tmp_path / "part", resume=True)
     assert resumed["finished"] and resumed["final_metrics"] == whole["final_metrics"]
+    assert rows_without_time(tmp_path / "part") == rows_without_time(tmp_path / "whole")
+
+
+def test_a_checkpoint_holds_the_stored_episodes_not_the_buffer_capacity(tmp_path):
+    """2,000 env steps are 40 episodes of the open maze, in a buffer with room for 19,607: the file holds 40."""
+    sm.train(open_config(env_steps=2000), tmp_path)
+    with np.load(tmp_path / "checkpoint.npz") as data:
+        assert data["['buffer'].observations"].shape == (40, 51, 2)
+        assert data["['buffer'].actions"].shape == (40, 50, 2)
+    stored_bytes = 40 * (51 * 2 + 50 * 2 + 2) * 4  # float32 observations, actions and commanded goals
+    assert (tmp_path / "checkpoint.npz").stat().st_size < stored_bytes + 200_000  # + networks, optimiser
+
+
+def test_a_checkpoint_of_the_whole_buffer_still_resumes_to_the_same_run(tmp_path):
+    """Older checkpoints hold the buffer at its full capacity, empty slots included, and no count of episodes."""
+    config = open_config()
+    sm.train(config, tmp_path / "whole")
+    stop_after_eight_rounds(config, tmp_path / "part")
+    arrays, meta = rundir.read_checkpoint(tmp_path / "part")
+    capacity = config.buffer_steps // 51
+    for name in ("observations", "actions", "commanded_goals"):
+        stored = arrays[f"['buffer'].{name}"]
+        empty = np.zeros((capacity - len(stored), *stored.shape[1:]), stored.dtype)
+        arrays[f"['buffer'].{name}"] = np.concatenate([stored, empty])
+    del meta["stored_episodes"]
+    np.savez(tmp_path / "part" / "checkpoint.npz", __meta__=np.array(json.dumps(meta)), **arrays)
+    assert sm.train(config, tmp_path / "part", resume=True)["finished"]
     assert rows_without_time(tmp_path / "part") == rows_without_time(tmp_path / "whole")
 
 
@@ -195,8 +233,7 @@ def test_a_non_finite_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_
         return state, {**metrics, "critic_loss": nan} if calls["n"] == 6 else metrics
 
     monkeypatch.setattr(sm, "train_steps_group", poisoned)
-    config = sm.make_config("default", task="open", env_steps=4000, num_envs=4, hidden=(16, 16), batch_size=8,
-                            warmup_steps=400, eval_every=400, eval_episodes=2, checkpoint_every=200)
+    config = open_config(checkpoint_every=200)
     with pytest.raises(sm.NonFiniteLoss, match=r"critic_loss became nan by update 300 \(env step 1400, seed 0\)"):
         sm.train(config, tmp_path)
     meta = json.loads((tmp_path / "checkpoint.json").read_text())

@@ -157,8 +157,8 @@ def gl_available():
     return bool(ctypes.util.find_library("OSMesa") or ctypes.util.find_library("EGL"))
 
 
-def cli(*args):
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "200"}
+def cli(*args, **environment):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "200", **environment}
     return subprocess.run([sys.executable, "-m", "cli", *args], capture_output=True, text=True, env=env, cwd=ROOT)
 
 
@@ -182,6 +182,29 @@ def test_sawyer_smoke_run_trains_evaluates_perturbs_and_renders(tmp_path):
 
     with Image.open(gif) as image:
         assert image.size == (240, 240) and image.n_frames == 150
+
+
+@pytest.fixture(scope="module")
+def bin_run(tmp_path_factory):
+    """One round of two sawyer-bin episodes, to render."""
+    run = tmp_path_factory.mktemp("bin") / "run"
+    trained = cli("train", "sawyer-bin", "--steps", "300", "--num-envs", "2", "--warmup-steps", "300",
+                  "--eval-every", "300", "--eval-episodes", "1", "--hidden", "16,16", "--batch-size", "8",
+                  "--out", str(run))
+    assert trained.returncode == 0, trained.stderr
+    return run
+
+
+@pytest.mark.parametrize("backend, library", [("egl", "EGL"), ("osmesa", "OSMesa")])
+def test_a_video_leaves_no_traceback_at_exit(tmp_path, bin_run, backend, library):
+    """The renderer's GL context is freed before the interpreter exits, not by the garbage collector once the GL
+    modules are torn down (which prints "Exception ignored in ... eglGetCurrentContext")."""
+    if not ctypes.util.find_library(library):
+        pytest.skip(f"no {library} library for offscreen rendering")
+    rendered = cli("eval", str(bin_run), "--episodes", "1", "--video", str(tmp_path / "bin.gif"), MUJOCO_GL=backend)
+    assert rendered.returncode == 0, rendered.stderr
+    assert "Exception ignored" not in rendered.stderr and "Traceback" not in rendered.stderr, rendered.stderr
+    assert (tmp_path / "bin.gif").stat().st_size > 0
 
 
 def test_sawyer_seeds_train_as_groups_of_one_each_identical_to_the_seed_alone(tmp_path):

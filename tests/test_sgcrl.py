@@ -135,11 +135,10 @@ def test_training_commands_s_star_in_every_episode_unless_explore_multi_and_eval
     assert [c for c in calls if c[0] == "greedy"] == [("greedy", False, False)] * 3  # at 800, 1,600, 2,400
 
     task = tasks.get_task("spiral")
-    capacity = config.buffer_steps // (task.episode_length + 1)
-    template = {"buffer": sm.init_buffer(capacity, task.episode_length, 2, 2)}
+    template = {"buffer": sm.init_buffer(24, task.episode_length, 2, 2)}  # the checkpoint holds the stored episodes
     buffer = rundir.load_checkpoint(tmp_path, template)[0]["buffer"]
-    goals = np.asarray(buffer.commanded_goals[:int(buffer.size)])
-    assert len(goals) == 24
+    goals = np.asarray(buffer.commanded_goals)
+    assert int(buffer.size) == 24
     on_s_star = np.all(goals == task.single_goal.astype(np.float32), axis=1)
     assert on_s_star.all() if not multi else not on_s_star[8:].any()
 
@@ -230,6 +229,20 @@ def test_buffer_is_fifo_over_whole_episodes():
     assert int(buffer.size) == 5
     assert np.asarray(buffer.observations)[:2, 0, 0].tolist() == [99.0, 99.0]  # the oldest two replaced
     assert np.asarray(buffer.observations)[2:, 0, 0].tolist() == [2.0, 3.0, 4.0]
+
+
+@pytest.mark.parametrize("rounds, stored", [([3], 3), ([5, 7], 8)], ids=["filling", "wrapped"])
+def test_a_checkpoint_keeps_the_stored_episodes_and_restores_the_buffer_bit_for_bit(rounds, stored):
+    rng = np.random.default_rng(0)
+    buffer = sm.init_buffer(8, 10, 2, 2)
+    for n in rounds:
+        buffer = sm.add_episodes(buffer, *(rng.normal(size=shape).astype(np.float32)
+                                           for shape in [(n, 11, 2), (n, 10, 2), (n, 2)]))
+    kept = sm.stored_episodes(buffer)
+    assert kept.observations.shape == (stored, 11, 2) and kept.actions.shape == (stored, 10, 2)
+    restored = sm.restore_buffer(kept, sm.init_buffer(8, 10, 2, 2))
+    for name, array in buffer._asdict().items():
+        assert np.array_equal(getattr(restored, name), array), name
 
 
 # -------------------------------------------------------------------------------------------- networks
