@@ -137,7 +137,8 @@ def test_a_killed_group_resumes_to_the_rows_of_the_uninterrupted_one(tmp_path, r
     deadline = time.time() + 600
     # Kill where both seeds of each group stand at the same step: a group split by the kill resumes its seeds
     # apart, which rounds differently (README) and so cannot repeat the rows exactly.
-    while None in (now := standing()) or now[0] != now[1] or now[2] != now[3]:
+    # One group may finish before the other: a seed at the end of its budget is finished, not interrupted.
+    while None in (now := standing()) or now[0] != now[1] or now[2] != now[3] or min(now) >= 6000:
         assert process.poll() is None, process.communicate()
         assert time.time() < deadline
         time.sleep(0.02)
@@ -145,7 +146,7 @@ def test_a_killed_group_resumes_to_the_rows_of_the_uninterrupted_one(tmp_path, r
     process.communicate(timeout=60)
     stood = [json.loads(path.read_text())["counters"]["env_steps"] for path in checkpoints]
     assert min(stood) < 6000  # killed before the end of the budget
-    assert not any((out / f"seed{s}" / "summary.json").exists() for s in range(4))
+    assert not any((out / f"seed{s}" / "summary.json").exists() for s in range(4) if stood[s] < 6000)
     result = cli("--out", str(out), "--resume")
     assert result.returncode == 0, result.stderr
     assert_same_seeds(out, reference, range(4))
