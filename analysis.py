@@ -178,7 +178,8 @@ def plot_run(run_dir: Path, path: Path | None = None, max_trajectories: int = 12
     task = tasks.get_task(config["task"])
     maze = isinstance(task, tasks.MazeTask)
     trajectory_log = run_dir / "trajectories.jsonl"
-    trajectories = [json.loads(line) for line in trajectory_log.read_text().splitlines()] if trajectory_log.exists() else []
+    lines = trajectory_log.read_text().splitlines() if trajectory_log.exists() else []
+    trajectories = [json.loads(line) for line in lines]
     rows = run["rows"]
     steps = np.array([row["env_steps"] for row in rows])
     marker = "." if len(steps) < 30 else None

@@ -49,7 +49,8 @@ def test_train_help_documents_every_config_field_with_its_values_from_config():
         first_words = " ".join(field.metadata["help"].split()[:3])
         values = (f"[default: {shown(default)}]" if shown(paper) == shown(default)
                   else f"[paper preset: {shown(paper)}; default preset: {shown(default)}]")
-        assert re.search(re.escape(flag) + r"( / --no-\S+)? (\S+ )?" + re.escape(first_words) + r".*?" + re.escape(values), text), (
+        pattern = re.escape(flag) + r"( / --no-\S+)? (\S+ )?" + re.escape(first_words) + r".*?" + re.escape(values)
+        assert re.search(pattern, text), (
             f"{flag}: its help, from Config, with {values}")
     assert "--entropy off|adaptive|fixed" in text and "--explore single|multi" in text
 

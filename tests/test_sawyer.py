@@ -218,4 +218,5 @@ def test_sawyer_seeds_train_as_groups_of_one_each_identical_to_the_seed_alone(tm
     assert alone.returncode == 0, alone.stderr
     for log in ("episodes.csv", "trajectories.jsonl"):
         assert (tmp_path / "group" / "seed1" / log).read_text() == (tmp_path / "alone" / log).read_text()
-    assert (tmp_path / "group" / "seed0" / "episodes.csv").read_text() != (tmp_path / "alone" / "episodes.csv").read_text()
+    grouped, alone = tmp_path / "group" / "seed0" / "episodes.csv", tmp_path / "alone" / "episodes.csv"
+    assert grouped.read_text() != alone.read_text()
