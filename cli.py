@@ -21,7 +21,7 @@ from rich.console import Console
 from rich.table import Table
 
 import tasks
-from config import ACTOR_GOALS, BATCH_MODES, CRITICS, ENTROPY_MODES, EXPLORE_MODES, PRESETS, Config, make_config
+from config import CHOICES, ENTROPY_MODES, PRESETS, Config, make_config
 
 console = Console()
 
@@ -77,8 +77,6 @@ def config_options(exclude: tuple[str, ...] = ("task", "seed")):
     import inspect
     import typing
 
-    choices = {"explore": EXPLORE_MODES, "actor_goals": ACTOR_GOALS, "critic": CRITICS,
-               "entropy": ENTROPY_MODES, "batches": BATCH_MODES}
     types = typing.get_type_hints(Config)
     names = [f.name for f in dataclasses.fields(Config) if f.name not in exclude]
 
@@ -89,7 +87,7 @@ def config_options(exclude: tuple[str, ...] = ("task", "seed")):
                    else "[" + "; ".join(f"{preset} preset: {v}" for preset, v in by_preset.items()) + "]")
         kind = {int: int, float: float, bool: bool}.get(types[name], str)
         flag = config_flag(name) + (f"/--no-{config_flag(name)[2:]}" if kind is bool else "")
-        metavar = "|".join(choices[name]) if name in choices else "SIZES" if name == "hidden" else None
+        metavar = "|".join(CHOICES[name]) if name in CHOICES else "SIZES" if name == "hidden" else None
         info = typer.Option(None, flag, help=f"{Config.help(name)} {default}",
                             metavar=metavar, show_default=False, rich_help_panel="Settings (saved in config.json)")
         return inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=info, annotation=Optional[kind])
@@ -374,6 +372,7 @@ def maze_map(task, visited, path):
     walls = task.walls
     flat = lambda state: tuple(tasks.cell_of(np.asarray(state), walls.shape))  # noqa: E731
     on_path = {flat(state) for state in path} if path is not None else set()
+    goal, start = flat(task.goal), flat(task.start)
     text = Text()
     for row in range(walls.shape[0]):
         for col in range(walls.shape[1]):
@@ -381,9 +380,9 @@ def maze_map(task, visited, path):
             shade = " on blue" if visited is not None and visited[row * walls.shape[1] + col] else ""
             if walls[cell]:
                 text.append("  ", style="on grey35")
-            elif cell == flat(task.goal):
+            elif cell == goal:
                 text.append("s*", style="bold red" + shade)
-            elif cell == flat(task.start):
+            elif cell == start:
                 text.append("S ", style="bold green" + shade)
             elif cell in on_path:
                 text.append("::", style="bold yellow" + shade)

@@ -25,6 +25,9 @@ EXPLORE_MODES = ("single", "multi")
 ACTOR_GOALS = ("mixed", "single")
 ENTROPY_MODES = ("off", "adaptive", "fixed")
 BATCH_MODES = ("iid", "episodes")
+# The fields that take one of a few values, and those values.
+CHOICES = {"explore": EXPLORE_MODES, "actor_goals": ACTOR_GOALS, "critic": CRITICS, "entropy": ENTROPY_MODES,
+           "batches": BATCH_MODES}
 
 
 @dataclass(frozen=True)
@@ -65,9 +68,7 @@ class Config:
                                       "RUN_DIR/tensorboard (the tensorboard extra).")
 
     def __post_init__(self):
-        choices = {"explore": EXPLORE_MODES, "actor_goals": ACTOR_GOALS, "critic": CRITICS, "entropy": ENTROPY_MODES,
-                   "batches": BATCH_MODES}
-        for name, allowed in choices.items():
+        for name, allowed in CHOICES.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}; got {getattr(self, name)!r}")
         task = tasks.get_task(self.task)
