@@ -22,12 +22,13 @@ if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
 # The axes an ablation can vary, each with its SGCRL value first (SPEC §4-§6; paper figs. monolithic,
-# envs, ablations).
+# envs, ablations, baselines).
 AXES: dict[str, tuple[str, ...]] = {
     "critic": ("inner", "monolithic"),
     "explore": ("single", "multi"),
     "actor_goals": ("mixed", "single"),
     "entropy": ("off", "adaptive"),
+    "algo": ("sgcrl", "sac", "sac-her"),
 }
 # The paper ran the critic comparison at batch 32 for both critics (``fig:monolithic`` footnote).
 CRITIC_ABLATION_BATCH = 32
@@ -161,15 +162,18 @@ def series(rows: list[dict], key: str) -> np.ndarray:
 
 
 def run_title(run_dir: Path, config: dict) -> str:
-    """``spiral-default-seed0: spiral, seed 0``: the run's own name, never where it happened to be stored."""
-    return f"{run_dir.resolve().name}: {config['task']}, seed {config['seed']}"
+    """``spiral-default-seed0: spiral, seed 0`` (``..., sac-her`` for a baseline): the run's own name, never where
+    it happened to be stored."""
+    algo = config.get("algo", "sgcrl")
+    return f"{run_dir.resolve().name}: {config['task']}, seed {config['seed']}" + (f", {algo}" * (algo != "sgcrl"))
 
 
 def plot_run(run_dir: Path, path: Path | None = None, max_trajectories: int = 12) -> Figure:
     """One run's figure: eval and training success on s* (each its own panel), cells visited, distance to s*,
-    the critic's accuracy against chance (1 / batch size), and the evaluation trajectories at several points of
-    training, coloured from early (dark) to late (bright) — the paper's impossible-goal figure. Returns the
-    matplotlib Figure, also written to ``path`` as PNG when one is given."""
+    the critic's accuracy against chance (1 / batch size; for SAC, the fraction of rewarded rows), and the
+    evaluation trajectories at several points of training, coloured from early (dark) to late (bright) — the
+    paper's impossible-goal figure. Returns the matplotlib Figure, also written to ``path`` as PNG when one is
+    given."""
     import matplotlib
     from matplotlib.figure import Figure
 
@@ -200,6 +204,9 @@ def plot_run(run_dir: Path, path: Path | None = None, max_trajectories: int = 12
         "distance": ("distance to s*", *distance),
         "critic": ("critic accuracy", "categorical accuracy (batch)", [("train/categorical_accuracy", None)]),
     }
+    sgcrl = config.get("algo", "sgcrl") == "sgcrl"
+    if not sgcrl:  # SAC has no contrastive critic: the panel shows the reward its TD targets see
+        panels["critic"] = ("sparse reward in replay batches", "fraction of rows with r = 1", [("train/reward", None)])
     for panel, (title, ylabel, keys) in panels.items():
         ax = axes[panel]
         for (key, label), linestyle in zip(keys, ("-", "--")):
@@ -207,10 +214,11 @@ def plot_run(run_dir: Path, path: Path | None = None, max_trajectories: int = 12
         ax.set(title=title, xlabel="env steps", ylabel=ylabel)
     for panel in ("eval", "train", "critic"):
         axes[panel].set_ylim(-0.05, 1.05)
-    batch_size = config["batch_size"]
-    axes["critic"].axhline(1 / batch_size, color="grey", linestyle=":", label=f"chance, 1/{batch_size}")
-    for panel in ("distance", "critic"):
-        axes[panel].legend(fontsize=9)
+    if sgcrl:
+        batch_size = config["batch_size"]
+        axes["critic"].axhline(1 / batch_size, color="grey", linestyle=":", label=f"chance, 1/{batch_size}")
+        axes["critic"].legend(fontsize=9)
+    axes["distance"].legend(fontsize=9)
 
     ax = axes["trajectories"]
     if maze:

@@ -569,8 +569,11 @@ def print_group_summary(summaries: list[Optional[dict]], out: Path) -> None:
 
 
 @app.command()
-@config_options(exclude=("task", "seed", "critic", "explore", "actor_goals", "entropy"))
+@config_options(exclude=("task", "seed", "algo", "critic", "explore", "actor_goals", "entropy"))
 def ablate(
+    algo: Optional[str] = typer.Option(None, metavar="sac,sac-her",
+                                       help="Compare SGCRL with these learners, comma-separated: the baselines of "
+                                            "the paper's fig:baselines (SAC on the sparse reward, SAC + HER)."),
     critic: Optional[str] = typer.Option(None, metavar="monolithic",
                                          help="Compare the inner-product critic with this one; both run at batch "
                                               "32, as in the paper."),
@@ -609,13 +612,15 @@ def ablate(
 
     varied = {axis: [value] for axis, value in (("critic", critic), ("explore", explore),
                                                  ("actor_goals", actor_goals), ("entropy", entropy)) if value}
+    if algo:
+        varied["algo"] = [value.strip() for value in algo.split(",")]
     for axis in (grid.split(",") if grid else []):
         axis = axis.strip().replace("-", "_")
         if axis not in analysis.AXES:
             fail(f"unknown --grid axis {axis!r}; allowed: {', '.join(a.replace('_', '-') for a in analysis.AXES)}")
         varied[axis] = list(analysis.AXES[axis])
     if not varied:
-        fail("name at least one variant: --critic, --explore, --actor-goals, --entropy or --grid")
+        fail("name at least one variant: --algo, --critic, --explore, --actor-goals, --entropy or --grid")
     if resume and force:
         fail("--resume and --force exclude each other")
     try:

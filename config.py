@@ -25,9 +25,10 @@ EXPLORE_MODES = ("single", "multi")
 ACTOR_GOALS = ("mixed", "single")
 ENTROPY_MODES = ("off", "adaptive", "fixed")
 BATCH_MODES = ("iid", "episodes")
+ALGOS = ("sgcrl", "sac", "sac-her")
 # The fields that take one of a few values, and those values.
-CHOICES = {"explore": EXPLORE_MODES, "actor_goals": ACTOR_GOALS, "critic": CRITICS, "entropy": ENTROPY_MODES,
-           "batches": BATCH_MODES}
+CHOICES = {"algo": ALGOS, "explore": EXPLORE_MODES, "actor_goals": ACTOR_GOALS, "critic": CRITICS,
+           "entropy": ENTROPY_MODES, "batches": BATCH_MODES}
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,8 @@ class Config:
 
     task: str = _param("spiral", "Task name (see `sgcrl-mini tasks`).")
     seed: int = _param(0, "Seed of everything: network init, sampling, environment noise.")
+    algo: str = _param("sgcrl", "Learner: 'sgcrl' = the contrastive critic, no reward; 'sac' = SAC on the sparse "
+                                "success reward; 'sac-her' = the same with HER's future relabelling (fig:baselines).")
     env_steps: int = _param(2_000_000, "Environment steps to train for, all parallel envs together.")
     num_envs: int = _param(4, "Parallel environments collecting in lockstep (the release runs 4 actors).")
     actor_lag: int = _param(0, "Emulate asynchronous actors: env i collects with the policy of i mod "
@@ -44,7 +47,8 @@ class Config:
     actor_goals: str = _param("mixed", "Actor-loss goals: 'mixed' = half future, half rolled; 'single' = s*.")
     critic: str = _param("inner", "Critic: 'inner' = φ(s,a)·ψ(g); 'monolithic' = one MLP Q(s,a,g).")
     entropy: str = _param("off", "Entropy coefficient α: 'off' = 0 as released; 'adaptive' = target entropy 0 "
-                                 "(the paper's text); 'fixed' = 1 (log α = 0, as the release's comment reads).")
+                                 "(the paper's text); 'fixed' = 1 (log α = 0, as the release's comment reads). "
+                                 "SAC always adapts α toward entropy -dim(A).")
     batch_size: int = _param(256, "Minibatch size B: rows of the B×B logits matrix.")
     batches: str = _param("iid", "Rows of a batch: 'iid' = each its own episode and time; 'episodes' = each "
                                  "fused call walks B episodes through consecutive times, as the release does.")
@@ -54,6 +58,9 @@ class Config:
     hidden: tuple[int, ...] = _param((256, 256), "Hidden layer sizes of φ, ψ and the policy.")
     repr_dim: int = _param(64, "Dimension of the representations φ(s,a) and ψ(g).")
     logsumexp_coef: float = _param(0.01, "Weight of the logsumexp² regulariser in the critic loss.")
+    tau: float = _param(0.005, "SAC: the target networks' EMA term (tab:hyperparameters).")
+    her_ratio: float = _param(0.8, "sac-her: fraction of rows whose goal is relabelled to a later state of their "
+                                   "episode (HER's 'future' strategy with k = 4 goals per transition: 4/5).")
     warmup_steps: int = _param(10_000, "Uniform-random transitions collected before the first update.")
     buffer_steps: int = _param(1_000_000, "Replay capacity in transitions (whole episodes, FIFO).")
     updates_per_env_step: float = _param(1.0, "Gradient updates per environment step (the replay ratio).")
@@ -92,6 +99,11 @@ class Config:
             raise ValueError(f"warmup_steps must be >= 0; got {self.warmup_steps!r}")
         if not isinstance(self.actor_lag, int) or not 0 <= self.actor_lag < self.num_envs:
             raise ValueError(f"actor_lag must be an integer in [0, num_envs); got {self.actor_lag!r}")
+        if self.algo != "sgcrl" and (self.critic, self.actor_goals) != ("inner", "mixed"):
+            raise ValueError(f"critic and actor_goals choose SGCRL's critic and actor goals; algo {self.algo} "
+                             "learns twin Q functions on its own goals")
+        if not 0 < self.tau <= 1 or not 0 <= self.her_ratio <= 1:
+            raise ValueError(f"tau must be in (0, 1] and her_ratio in [0, 1]; got {self.tau!r}, {self.her_ratio!r}")
         if not 0 < self.gamma < 1:
             raise ValueError(f"gamma must be in (0, 1); got {self.gamma!r}")
         if not self.learning_rate > 0 or not self.adam_eps > 0:

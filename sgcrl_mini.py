@@ -8,6 +8,7 @@ Read next to the paper (``single_goal_crl.tex``). The sections follow it:
 4. The critic loss, Eq. ``eq:critic-loss``: InfoNCE over the B×B logits plus 0.01·logsumexp².
 5. The actor and its loss, Eq. ``eq:actor-loss``.
 6. One pure, jitted update of ``(state, batch, key)``; K of them fused with ``lax.scan``.
+   6b. The baselines of ``fig:baselines``: SAC on the sparse success reward, and SAC + HER.
 7. Alg. ``alg:ours``: collect with the single goal s*, update, evaluate on s*.
 
 The one idea of the paper is in ``collect_episodes``: every exploration episode is commanded with the same
@@ -168,7 +169,17 @@ def init_critic(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -
             "sa_encoder": init_mlp(key_sa, [obs_dim + action_dim, *hidden, config.repr_dim]),
             "g_encoder": init_mlp(key_g, [obs_dim, *hidden, config.repr_dim]),
         }
-    return {"q": init_mlp(key_sa, [2 * obs_dim + action_dim, *hidden, 1])}
+    return {"q": init_q(key_sa, config, obs_dim, action_dim)}
+
+
+def init_q(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -> list[Params]:
+    """One MLP Q: concat(s, a, g) -> R, the monolithic critic and each of SAC's twin Q functions."""
+    return init_mlp(key, [2 * obs_dim + action_dim, *config.hidden, 1])
+
+
+def q_value(layers: list[Params], state, action, goal) -> jax.Array:
+    """Q(s_i, a_i, g_i) of one MLP Q. (B,)."""
+    return mlp(layers, jnp.concatenate([state, action, goal], axis=-1))[:, 0]
 
 
 def critic_logits(params: Params, state, action, goal) -> jax.Array:
@@ -187,9 +198,9 @@ def critic_logits(params: Params, state, action, goal) -> jax.Array:
 
 def critic_value(params: Params, state, action, goal) -> jax.Array:
     """The diagonal ``f(s_i, a_i, g_i)`` alone, without the B×B matrix. (B,)."""
-    sa = jnp.concatenate([state, action], axis=-1)
     if "q" in params:
-        return mlp(params["q"], jnp.concatenate([sa, goal], axis=-1))[:, 0]
+        return q_value(params["q"], state, action, goal)
+    sa = jnp.concatenate([state, action], axis=-1)
     return jnp.sum(mlp(params["sa_encoder"], sa) * mlp(params["g_encoder"], goal), axis=-1)
 
 
@@ -297,12 +308,13 @@ def alpha_loss(log_alpha: jax.Array, entropy: jax.Array, target_entropy: float =
 
 
 class TrainState(NamedTuple):
-    critic_params: Params
+    critic_params: Params  # SGCRL: φ and ψ (or the monolithic Q); SAC: the twin Q functions {"q1", "q2"}
     policy_params: Params
     log_alpha: jax.Array
     critic_opt_state: Any
     policy_opt_state: Any
     alpha_opt_state: Any
+    target_critic_params: Params  # SAC's target networks; SGCRL has none ({})
 
 
 def make_optimizer(config: Config) -> optax.GradientTransformation:
@@ -312,11 +324,17 @@ def make_optimizer(config: Config) -> optax.GradientTransformation:
 def init_train_state(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -> TrainState:
     key_critic, key_policy = jax.random.split(key)
     optimizer = make_optimizer(config)
-    critic_params = init_critic(key_critic, config, obs_dim, action_dim)
+    if config.algo == "sgcrl":
+        critic_params, target_critic_params = init_critic(key_critic, config, obs_dim, action_dim), {}
+    else:
+        key_q1, key_q2 = jax.random.split(key_critic)
+        critic_params = {"q1": init_q(key_q1, config, obs_dim, action_dim),
+                         "q2": init_q(key_q2, config, obs_dim, action_dim)}
+        target_critic_params = critic_params
     policy_params = init_policy(key_policy, config, obs_dim, action_dim)
     log_alpha = jnp.zeros(())  # α = 1: where the adaptive option starts and the fixed option stays
-    return TrainState(critic_params, policy_params, log_alpha,
-                      optimizer.init(critic_params), optimizer.init(policy_params), optimizer.init(log_alpha))
+    return TrainState(critic_params, policy_params, log_alpha, optimizer.init(critic_params),
+                      optimizer.init(policy_params), optimizer.init(log_alpha), target_critic_params)
 
 
 def update(state: TrainState, batch: Batch, key: jax.Array, config: Config) -> tuple[TrainState, dict]:
@@ -334,7 +352,7 @@ def update(state: TrainState, batch: Batch, key: jax.Array, config: Config) -> t
         alpha_update, alpha_opt_state = optimizer.update(alpha_grad, state.alpha_opt_state)
         log_alpha = optax.apply_updates(state.log_alpha, alpha_update)
 
-    new_state = TrainState(
+    new_state = state._replace(
         critic_params=optax.apply_updates(state.critic_params, critic_updates),
         policy_params=optax.apply_updates(state.policy_params, policy_updates),
         log_alpha=log_alpha,
@@ -363,6 +381,8 @@ def train_steps(state: TrainState, buffer: EpisodeBuffer, key: jax.Array, config
         key, k = inputs
         key_batch, key_update = jax.random.split(key)
         rows = (episode, (shift + k) % episode_length) if config.batches == "episodes" else (None, None)
+        if config.algo != "sgcrl":
+            return sac_update(state, sample_transitions(buffer, key_batch, config, *rows), key_update, config)
         batch = sample_batch(buffer, key_batch, config.batch_size, config.gamma, *rows)
         return update(state, batch, key_update, config)
 
@@ -376,7 +396,105 @@ policy_greedy = jax.jit(greedy_action)
 
 
 # ==============================================================================================================
-# 7. Algorithm 1: collect with the single goal s*, update, evaluate
+# 6b. The baselines of fig:baselines: SAC on the sparse success reward, and SAC + HER
+#
+# Not SGCRL: a reward-driven learner given what SGCRL does without, the 0/1 success reward of s* (paper,
+# "Baselines"). The same buffer, policy network, optimiser, collection and evaluation; in place of the contrastive
+# critic, twin Q functions Q(s, a, g) learned by TD with target networks (Haarnoja et al. 2018). 'sac-her'
+# relabels the goal of a fraction ``her_ratio`` of the rows to a later state of their own episode (HER's
+# "future" strategy, Andrychowicz et al. 2017), which is what makes the sparse reward ever fire off the goal.
+
+
+class Transitions(NamedTuple):
+    state: jax.Array  # (B, obs_dim): s_t
+    action: jax.Array  # (B, action_dim): a_t
+    next_state: jax.Array  # (B, obs_dim): s_{t+1}
+    goal: jax.Array  # (B, goal_dim): the episode's commanded goal, or (HER) a later state of the episode
+    reward: jax.Array  # (B,) 1.0 where s_{t+1} is within the task's success radius of the goal, else 0.0
+
+
+def sample_transitions(buffer: EpisodeBuffer, key: jax.Array, config: Config, episode: jax.Array | None = None,
+                       t: jax.Array | None = None) -> Transitions:
+    """B transitions, each from an independently drawn episode and time (or the given ``episode`` and ``t``,
+    as in :func:`sample_batch`). With 'sac-her' each row's goal is, with probability ``her_ratio``, the state
+    s_{t'} at a time t' drawn uniformly from t+1..T of its episode; the reward is the task's success of s_{t+1}
+    on the row's goal. No row is terminal: an episode ends only by its time limit."""
+    key_episode, key_time, key_future, key_relabel = jax.random.split(key, 4)
+    batch_size, episode_length = config.batch_size, buffer.actions.shape[1]
+    if episode is None:
+        episode = jax.random.randint(key_episode, (batch_size,), 0, buffer.size)
+        t = jax.random.randint(key_time, (batch_size,), 0, episode_length)
+    future_t = jax.random.randint(key_future, (batch_size,), t + 1, episode_length + 1)
+    her_ratio = config.her_ratio if config.algo == "sac-her" else 0.0
+    relabel = jax.random.uniform(key_relabel, (batch_size,)) < her_ratio
+    goal = jnp.where(relabel[:, None], buffer.observations[episode, future_t], buffer.commanded_goals[episode])
+    next_state = buffer.observations[episode, t + 1]
+    reward = tasks.get_task(config.task).success(next_state, goal).astype(jnp.float32)
+    return Transitions(buffer.observations[episode, t], buffer.actions[episode, t], next_state, goal, reward)
+
+
+def twin_q(params: Params, state, action, goal) -> jax.Array:
+    """min(Q1, Q2)(s, a, g), the pessimistic value of both TD targets and the actor. (B,)."""
+    return jnp.minimum(q_value(params["q1"], state, action, goal), q_value(params["q2"], state, action, goal))
+
+
+def td_target(target_params: Params, policy_params: Params, alpha: jax.Array, batch: Transitions,
+              key: jax.Array, gamma: float) -> jax.Array:
+    """y = r + γ (min_k Q̄_k(s', a', g) - α log π(a' | s', g)), a' ~ π(· | s', g): the soft Bellman target
+    with the target networks Q̄, bootstrapped at every row. (B,)."""
+    next_action, next_log_prob = sample_action(policy_params, batch.next_state, batch.goal, key)
+    next_value = twin_q(target_params, batch.next_state, next_action, batch.goal) - alpha * next_log_prob
+    return batch.reward + gamma * next_value
+
+
+def sac_critic_loss(critic_params: Params, target: jax.Array, batch: Transitions) -> tuple[jax.Array, dict]:
+    """½ mean over rows and both Q functions of (Q_k(s, a, g) - y)²."""
+    q1 = q_value(critic_params["q1"], batch.state, batch.action, batch.goal)
+    q2 = q_value(critic_params["q2"], batch.state, batch.action, batch.goal)
+    loss = 0.5 * jnp.mean(jnp.stack([q1 - target, q2 - target]) ** 2)
+    return loss, {"critic_loss": loss, "q": jnp.mean(q1), "td_target": jnp.mean(target),
+                  "reward": jnp.mean(batch.reward)}
+
+
+def sac_actor_loss(policy_params: Params, critic_params: Params, alpha: jax.Array, batch: Transitions,
+                   key: jax.Array) -> tuple[jax.Array, dict]:
+    """mean [ α log π(a | s, g) - min_k Q_k(s, a, g) ], a ~ π(· | s, g) reparameterised."""
+    actions, log_prob = sample_action(policy_params, batch.state, batch.goal, key)
+    loss = jnp.mean(alpha * log_prob - twin_q(critic_params, batch.state, actions, batch.goal))
+    mean, std = policy_gaussian(policy_params, batch.state, batch.goal)
+    return loss, {"actor_loss": loss, "entropy": -jnp.mean(log_prob), "policy_std": jnp.mean(std),
+                  "policy_saturation": jnp.mean(jnp.max(jnp.abs(mean), axis=-1) > 5.0)}
+
+
+def sac_update(state: TrainState, batch: Transitions, key: jax.Array, config: Config) -> tuple[TrainState, dict]:
+    """One SAC step: critic on the TD target, actor on the pre-update critic, α toward entropy -dim(A), then
+    the target networks' EMA Q̄ <- (1 - τ) Q̄ + τ Q."""
+    optimizer = make_optimizer(config)
+    key_target, key_actor = jax.random.split(key)
+    alpha = jnp.exp(state.log_alpha)
+    target = jax.lax.stop_gradient(
+        td_target(state.target_critic_params, state.policy_params, alpha, batch, key_target, config.gamma))
+    critic_grads, critic_metrics = jax.grad(sac_critic_loss, has_aux=True)(state.critic_params, target, batch)
+    policy_grads, actor_metrics = jax.grad(sac_actor_loss, has_aux=True)(
+        state.policy_params, state.critic_params, alpha, batch, key_actor)
+    action_dim = batch.action.shape[-1]
+    alpha_grad = jax.grad(alpha_loss)(state.log_alpha, actor_metrics["entropy"], -float(action_dim))
+
+    critic_updates, critic_opt_state = optimizer.update(critic_grads, state.critic_opt_state)
+    policy_updates, policy_opt_state = optimizer.update(policy_grads, state.policy_opt_state)
+    alpha_update, alpha_opt_state = optimizer.update(alpha_grad, state.alpha_opt_state)
+    critic_params = optax.apply_updates(state.critic_params, critic_updates)
+    new_state = state._replace(
+        critic_params=critic_params,
+        policy_params=optax.apply_updates(state.policy_params, policy_updates),
+        log_alpha=optax.apply_updates(state.log_alpha, alpha_update),
+        critic_opt_state=critic_opt_state,
+        policy_opt_state=policy_opt_state,
+        alpha_opt_state=alpha_opt_state,
+        target_critic_params=optax.incremental_update(critic_params, state.target_critic_params, config.tau),
+    )
+    return new_state, {**critic_metrics, **actor_metrics, "alpha": alpha}
+
 
 # ==============================================================================================================
 # 7. Algorithm 1: collect with the single goal s*, update, evaluate

@@ -120,6 +120,10 @@ class MazeTask:
     def num_cells(self) -> int:
         return self.walls.size
 
+    def success(self, states: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """Within ``success_radius`` of the goal (SPEC §6.1). (..., 2) -> (...) bool; NumPy or JAX arrays."""
+        return ((states - goals) ** 2).sum(-1) < self.success_radius**2
+
     def goal_distance_cells(self) -> np.ndarray:
         """Maze (BFS) distance in cells from every flat cell index to the cell of s*; inf where unreachable."""
         walls = self.walls
@@ -356,14 +360,15 @@ class SawyerTask:
         return np.concatenate(parts)
 
     def success(self, states: np.ndarray, goals: np.ndarray) -> np.ndarray:
-        """The released wrappers' success rules (SPEC §2.2-§2.4). (..., obs_dim) -> (...) bool."""
+        """The released wrappers' success rules (SPEC §2.2-§2.4). (..., obs_dim) -> (...) bool; NumPy or JAX
+        arrays (SAC's reward is computed inside the jitted update)."""
         error = states[..., 4:7] - goals[..., 4:7]
         if self.kind == "bin":
-            return np.linalg.norm(error, axis=-1) < 0.05
+            return (error**2).sum(-1) < 0.05**2
         if self.kind == "box":
-            quat_error = np.linalg.norm(states[..., 7:11] - goals[..., 7:11], axis=-1)
-            return (np.linalg.norm(error, axis=-1) < 0.08) & (quat_error < 0.08)
-        return np.linalg.norm(error * np.array([1.0, 2.0, 2.0]), axis=-1) < 0.07
+            quat_error = states[..., 7:11] - goals[..., 7:11]
+            return ((error**2).sum(-1) < 0.08**2) & ((quat_error**2).sum(-1) < 0.08**2)
+        return ((error * np.array([1.0, 2.0, 2.0])) ** 2).sum(-1) < 0.07**2
 
     def goal_distance_cells(self) -> np.ndarray:
         """No maze distance here: every cell is at an unknown (inf) distance, logged as null."""

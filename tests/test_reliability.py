@@ -116,9 +116,9 @@ def stop_after_eight_rounds(config, run_dir):
     assert not part["finished"] and part["env_steps"] == 8 * 200
 
 
-@pytest.mark.parametrize("actor_lag", [0, 3])
-def test_resume_in_process_matches_an_uninterrupted_run(tmp_path, actor_lag):
-    config = open_config(actor_lag=actor_lag)
+@pytest.mark.parametrize("overrides", [{"actor_lag": 0}, {"actor_lag": 3}, {"algo": "sac-her"}])
+def test_resume_in_process_matches_an_uninterrupted_run(tmp_path, overrides):
+    config = open_config(**overrides)
     whole = sm.train(config, tmp_path / "whole")
     stop_after_eight_rounds(config, tmp_path / "part")
     assert json.loads((tmp_path / "part" / "checkpoint.json").read_text())["stored_episodes"] == 8 * 4
