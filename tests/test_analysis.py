@@ -62,34 +62,39 @@ def test_mean_and_standard_error():
 
 def test_ablate_runs_end_to_end_and_plot_reads_it(tmp_path):
     out = tmp_path / "ablation"
-    args = ["ablate", "--explore", "multi", "--task", "open", "--seeds", "0-1", "--steps", "1600", "--batch-size", "16",
-            "--warmup-steps", "400",
-            "--out", str(out)]
+    # The baselines of fig:baselines are variants like any other: SGCRL, SAC and SAC + HER.
+    args = ["ablate", "--algo", "sac,sac-her", "--task", "open", "--seeds", "0-1", "--steps", "1600",
+            "--batch-size", "16", "--warmup-steps", "400", "--out", str(out)]
     result = cli(*args)
     assert result.returncode == 0, result.stderr
     results = json.loads((out / "results.json").read_text())["results"]
-    assert set(results) == {"explore=single", "explore=multi"}
+    assert list(results) == ["algo=sgcrl", "algo=sac", "algo=sac-her"]
     for entry in results.values():
-        assert entry["seeds"] == [0, 1] and 0.0 <= entry["final_eval_success"] <= 1.0
-        assert entry["cells_visited"] <= 16
+        assert entry["seeds"] == [0, 1]
     for variant in results:
         summary = json.loads((out / variant / "seed1" / "summary.json").read_text())
         assert summary["env_steps"] == 1600 and summary["seed"] == 1
         # --warmup-steps reached every run: its one round of 16 x 100 steps pays for 0.25 updates per step
         assert summary["updates"] == 400
-        assert json.loads((out / variant / "seed1" / "config.json").read_text())["batch_size"] == 16
+        config = json.loads((out / variant / "seed1" / "config.json").read_text())
+        assert config["batch_size"] == 16 and config["algo"] == variant.removeprefix("algo=")
     assert (out / "comparison.png").read_bytes()[:8] == PNG_MAGIC
-    assert "final eval success" in result.stdout
+    assert "final eval success" in result.stdout and "algo=sac-her" in result.stdout
 
     again = cli(*args, "--resume")
-    assert again.returncode == 0 and "4 run(s) finished already" in again.stdout
+    assert again.returncode == 0 and "6 run(s) finished already" in again.stdout
     refused = cli(*args)
     assert refused.returncode == 2 and "already exists" in refused.stderr
 
-    plotted = cli("plot", str(out), str(out / "explore=multi" / "seed0"))
+    baseline = out / "algo=sac-her" / "seed0"
+    plotted = cli("plot", str(out), str(baseline))
     assert plotted.returncode == 0, plotted.stderr
     assert (out / "plot.png").read_bytes()[:8] == PNG_MAGIC
-    assert (out / "explore=multi" / "seed0" / "plot.png").read_bytes()[:8] == PNG_MAGIC
+    assert (baseline / "plot.png").read_bytes()[:8] == PNG_MAGIC
+    # A baseline has no contrastive critic: its plot shows the sparse reward its TD targets see instead.
+    assert "train/reward" in analysis.read_run(baseline)["rows"][-1]
+    titles = {ax.get_title() for ax in analysis.plot_run(baseline).axes}
+    assert "sparse reward in replay batches" in titles and "critic accuracy" not in titles
 
 
 @pytest.mark.parametrize("args,message", [

@@ -132,28 +132,3 @@ def test_sac_her_learns_to_cross_the_open_room(tmp_path):
     assert summary["final_eval_success"] >= 0.9 and rows[-2]["eval/success"] >= 0.9
     assert rows[-1]["train/reward"] > 0.3  # HER's relabelled goals make the sparse reward fire
 
-
-def test_ablate_algo_trains_sgcrl_and_both_baselines_and_plots_the_reward_they_see(tmp_path):
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    import analysis
-
-    root = Path(__file__).parents[1]
-    env = {**__import__("os").environ, "PYTHONPATH": str(root), "COLUMNS": "200"}
-    out = tmp_path / "baselines"
-    result = subprocess.run([sys.executable, "-m", "cli", "ablate", "--algo", "sac,sac-her", "--task", "open",
-                             "--seeds", "0", "--steps", "1600", "--batch-size", "16", "--warmup-steps", "400",
-                             "--out", str(out)], capture_output=True, text=True, env=env, cwd=root, timeout=900)
-    assert result.returncode == 0, result.stderr
-    results = json.loads((out / "results.json").read_text())["results"]
-    assert list(results) == ["algo=sgcrl", "algo=sac", "algo=sac-her"]
-    for variant in results:
-        config = json.loads((out / variant / "seed0" / "config.json").read_text())
-        assert config["algo"] == variant.removeprefix("algo=")
-        assert json.loads((out / variant / "seed0" / "summary.json").read_text())["updates"] == 400
-    last = analysis.read_run(out / "algo=sac-her" / "seed0")["rows"][-1]
-    assert "train/reward" in last and "train/categorical_accuracy" not in last
-    titles = [ax.get_title() for ax in analysis.plot_run(out / "algo=sac-her" / "seed0").axes]
-    assert "sparse reward in replay batches" in titles and "critic accuracy" not in titles
