@@ -279,13 +279,7 @@ def resumed_group(sgcrl_mini, out: Path, preset: Optional[str], options: dict):
         raise ValueError("--preset cannot be combined with --resume: the run keeps its saved config")
     plan = rundir.read_json(out / "group.json")
     saved = sgcrl_mini.Config.from_json(plan["config"])
-    given = {name: value for name, value in options.items()
-             if value is not None and name not in ("env_steps", "seed")}
-    differ = [name for name, value in given.items() if getattr(saved, name) != value]
-    if differ:
-        raise ValueError(f"--resume keeps the run's config, but {', '.join(differ)} differ from it")
-    steps = options["env_steps"]
-    config = dataclasses.replace(saved, env_steps=steps) if steps else saved
+    config = kept_config(saved, {name: value for name, value in options.items() if name != "seed"})
     check_budget(config, max(steps_done(out / f"seed{seed}") for seed in plan["seeds"]))
     if config != saved:
         rundir.write_json_atomic(out / "group.json", {**plan, "config": config.to_json()})
@@ -509,8 +503,7 @@ def execute(sgcrl_mini, config, run_dir: Path, resume: bool) -> dict:
 
 
 def resumed_config(sgcrl_mini, out: Optional[Path], preset: Optional[str], options: dict):
-    """The saved config of the run in ``out``, with a new step budget if ``--steps`` was given. Any other
-    option given on the command line must agree with the saved one."""
+    """The run directory ``out`` and its saved config, as :func:`kept_config` keeps it."""
     if out is None:
         raise ValueError("--resume needs --out DIR, the run directory to continue")
     if preset is not None:
@@ -521,14 +514,20 @@ def resumed_config(sgcrl_mini, out: Optional[Path], preset: Optional[str], optio
         saved = sgcrl_mini.Config.from_json(json.loads((out / "config.json").read_text()))
     except (ValueError, TypeError) as error:
         raise ValueError(f"{out / 'config.json'} is damaged ({error})") from None
-    given = {name: value for name, value in options.items() if value is not None and name != "env_steps"}
-    differ = [name for name, value in given.items() if getattr(saved, name) != value]
+    config = kept_config(saved, options)
+    check_budget(config, steps_done(out))
+    return out, config
+
+
+def kept_config(saved, options: dict):
+    """The saved config of a run being resumed, with the new step budget of ``--steps`` if given. Any other
+    option given on the command line must agree with the saved one."""
+    differ = [name for name, value in options.items()
+              if value is not None and name != "env_steps" and getattr(saved, name) != value]
     if differ:
         raise ValueError(f"--resume keeps the run's config, but {', '.join(differ)} differ from it")
     steps = options["env_steps"]
-    config = dataclasses.replace(saved, env_steps=steps) if steps else saved
-    check_budget(config, steps_done(out))
-    return out, config
+    return dataclasses.replace(saved, env_steps=steps) if steps else saved
 
 
 def steps_done(run_dir: Path) -> int:

@@ -788,10 +788,15 @@ class Progress(NamedTuple):
     eval_path: np.ndarray | None  # (T + 1, obs_dim): the first episode of the last evaluation, if any
 
 
+def differences(config: Config, other: Config, but: str) -> list[str]:
+    """The fields, other than ``but``, in which two configs differ."""
+    return [f.name for f in dataclasses.fields(Config)
+            if f.name != but and getattr(config, f.name) != getattr(other, f.name)]
+
+
 def same_run(config: Config, saved: Config) -> None:
     """A run may be resumed with a larger step budget, but nothing else may differ."""
-    differ = [f.name for f in dataclasses.fields(Config)
-              if f.name != "env_steps" and getattr(config, f.name) != getattr(saved, f.name)]
+    differ = differences(config, saved, but="env_steps")
     if differ:
         raise ValueError(f"the checkpoint was written with another config ({', '.join(differ)} differ)")
 
@@ -945,8 +950,7 @@ def group_config(configs: list[Config]) -> Config:
     if len(set(seeds)) != len(seeds):
         raise ValueError(f"a group's seeds must differ; got {seeds}")
     for config in configs[1:]:
-        differ = [f.name for f in dataclasses.fields(Config)
-                  if f.name != "seed" and getattr(config, f.name) != getattr(configs[0], f.name)]
+        differ = differences(config, configs[0], but="seed")
         if differ:
             raise ValueError(f"the seeds of a group share one config, but {', '.join(differ)} differ")
     return configs[0]
