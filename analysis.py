@@ -100,16 +100,8 @@ def summarize(runs_by_variant: dict[str, list[dict]]) -> dict:
 
 
 # --------------------------------------------------------------------------------------------------------------
-# Plots (matplotlib: written as PNG; a run's figure is also returned, for a notebook to show)
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+# Plots (matplotlib figures built without pyplot: nothing to close, no backend switched under a notebook; written
+# as PNG, and returned for a notebook to show)
 
 
 def curves(runs: list[dict], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -121,12 +113,15 @@ def curves(runs: list[dict], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return steps, values.mean(axis=0), se
 
 
-def plot_comparison(runs_by_variant: dict[str, list[dict]], path: Path, title: str = "") -> None:
-    """Eval success, cells visited and closest approach to s* against env steps; mean ± s.e. bands."""
-    plt = _pyplot()
+def plot_comparison(runs_by_variant: dict[str, list[dict]], path: Path, title: str = "") -> Figure:
+    """Eval success, cells visited and closest approach to s* against env steps; mean ± s.e. bands. Written to
+    ``path`` as PNG; returns the Figure."""
+    from matplotlib.figure import Figure
+
     keys = (("eval/success", "eval success on s*"), ("train/cells_visited", "cells visited (cumulative)"),
             ("train/closest_goal_distance_cells", "closest approach to s* (cells)"))
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    fig = Figure(figsize=(15, 4), layout="tight")
+    axes = fig.subplots(1, 3)
     for name, runs in runs_by_variant.items():
         for ax, (key, label) in zip(axes, keys):
             steps, mean, se = curves(runs, key)
@@ -137,9 +132,8 @@ def plot_comparison(runs_by_variant: dict[str, list[dict]], path: Path, title: s
     axes[0].set_ylim(-0.05, 1.05)
     axes[0].legend(fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
+    return fig
 
 
 def draw_maze(ax, task: tasks.MazeTask) -> None:
@@ -306,10 +300,13 @@ def frames_gif(frames: list[np.ndarray], path: Path, fps: int = 25) -> None:
 
 def maze_gif(task: tasks.MazeTask, states: np.ndarray, path: Path, fps: int = 20) -> None:
     """The point moving through the maze along ``states`` (T + 1, 2), as an animated GIF."""
-    plt = _pyplot()
     from matplotlib.animation import FuncAnimation, PillowWriter
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    fig, ax = plt.subplots(figsize=(4, 4))
+    fig = Figure(figsize=(4, 4))
+    FigureCanvasAgg(fig)  # the canvas the writer grabs frames from
+    ax = fig.subplots()
     draw_maze(ax, task)
     (trail,) = ax.plot([], [], "b-", lw=1.5)
     (point,) = ax.plot([], [], "bo", markersize=8)
@@ -320,4 +317,3 @@ def maze_gif(task: tasks.MazeTask, states: np.ndarray, path: Path, fps: int = 20
         return trail, point
 
     FuncAnimation(fig, draw, frames=len(states), blit=True).save(path, writer=PillowWriter(fps=fps))
-    plt.close(fig)

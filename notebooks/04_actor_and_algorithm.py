@@ -80,8 +80,6 @@ assert config.num_envs == 16 and STEPS <= summary["env_steps"] < STEPS + 16 * sp
 
 # %%
 analysis.plot_run(run_dir, run_dir / "plot.png")
-# plot_run switches pyplot to its file backend, Agg, which shows nothing; back to inline figures:
-# %matplotlib inline
 display(Image(filename=run_dir / "plot.png"))
 
 # %% [markdown]

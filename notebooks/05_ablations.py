@@ -54,8 +54,6 @@ for name, entry in results.items():
 
 # %%
 analysis.plot_comparison(runs, root / "comparison.png", title=f"{TASK}: single vs multi-goal exploration")
-# plot_comparison switches pyplot to its file backend, Agg, which shows nothing; back to inline figures:
-# %matplotlib inline
 display(Image(filename=root / "comparison.png"))
 
 # %% [markdown]

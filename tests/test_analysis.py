@@ -179,3 +179,19 @@ def test_plot_run_returns_the_figure_and_writes_a_png_only_where_asked(spiral_ru
     assert type(figure).__name__ == "Figure" and not (spiral_run / "plot.png").exists()
     assert analysis.plot_run(spiral_run, tmp_path / "run.png") is not None
     assert (tmp_path / "run.png").read_bytes()[:8] == PNG_MAGIC
+
+
+def test_a_maze_video_has_a_frame_per_state_and_the_point_moves(tmp_path):
+    from PIL import Image
+
+    import tasks
+
+    states = np.array([[4.5, 4.5], [4.5, 3.5], [4.5, 2.5], [4.5, 1.5]])
+    analysis.maze_gif(tasks.get_task("u-maze"), states, tmp_path / "walk.gif")
+    with Image.open(tmp_path / "walk.gif") as gif:
+        assert gif.n_frames == len(states)
+        frames = []
+        for i in range(gif.n_frames):
+            gif.seek(i)
+            frames.append(np.asarray(gif.convert("RGB"), dtype=np.int64))
+    assert all(np.abs(a - b).sum() > 0 for a, b in zip(frames, frames[1:]))
