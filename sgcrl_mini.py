@@ -290,12 +290,16 @@ def actor_loss(policy_params: Params, critic_params: Params, log_alpha: jax.Arra
     values = critic_value(critic_params, states, actions, goals)
     alpha = 0.0 if config.entropy == "off" else jnp.exp(log_alpha)
     loss = jnp.mean(alpha * log_prob - values)
+    return loss, {"actor_loss": loss, **policy_metrics(policy_params, states, goals, log_prob)}
+
+
+def policy_metrics(policy_params: Params, states, goals, log_prob) -> dict:
+    """Entropy (the estimate α adapts on), mean std, and saturation of the policy on the actor's rows."""
     mean, std = policy_gaussian(policy_params, states, goals)
-    metrics = {"actor_loss": loss, "entropy": -jnp.mean(log_prob), "policy_std": jnp.mean(std),
-               # Rows whose pre-tanh mean is past 5 on some dimension: tanh' < 2e-4 there, so the actor's
-               # gradient through the mean has all but vanished (with α = 0 the policy freezes; BENCHMARKS.md).
-               "policy_saturation": jnp.mean(jnp.max(jnp.abs(mean), axis=-1) > 5.0)}
-    return loss, metrics
+    return {"entropy": -jnp.mean(log_prob), "policy_std": jnp.mean(std),
+            # Rows whose pre-tanh mean is past 5 on some dimension: tanh' < 2e-4 there, so the actor's
+            # gradient through the mean has all but vanished (with α = 0 the policy freezes; BENCHMARKS.md).
+            "policy_saturation": jnp.mean(jnp.max(jnp.abs(mean), axis=-1) > 5.0)}
 
 
 def alpha_loss(log_alpha: jax.Array, entropy: jax.Array, target_entropy: float = 0.0) -> jax.Array:
@@ -339,20 +343,28 @@ def init_train_state(key: jax.Array, config: Config, obs_dim: int, action_dim: i
 
 def update(state: TrainState, batch: Batch, key: jax.Array, config: Config) -> tuple[TrainState, dict]:
     """One SGD step on the critic and the actor (and α). The actor is scored by the pre-update critic."""
-    optimizer = make_optimizer(config)
     critic_grads, critic_metrics = jax.grad(critic_loss, has_aux=True)(state.critic_params, batch, config)
     policy_grads, actor_metrics = jax.grad(actor_loss, has_aux=True)(
         state.policy_params, state.critic_params, state.log_alpha, batch, key, config)
+    alpha_grad = None
+    if config.entropy == "adaptive":
+        alpha_grad = jax.grad(alpha_loss)(state.log_alpha, actor_metrics["entropy"])
+    new_state = apply_gradients(state, config, critic_grads, policy_grads, alpha_grad)
+    alpha = jnp.zeros(()) if config.entropy == "off" else jnp.exp(state.log_alpha)
+    return new_state, {**critic_metrics, **actor_metrics, "alpha": alpha}
 
+
+def apply_gradients(state: TrainState, config: Config, critic_grads: Params, policy_grads: Params,
+                    alpha_grad: jax.Array | None) -> TrainState:
+    """One Adam step each on the critic, the policy and (given its gradient) log α."""
+    optimizer = make_optimizer(config)
     critic_updates, critic_opt_state = optimizer.update(critic_grads, state.critic_opt_state)
     policy_updates, policy_opt_state = optimizer.update(policy_grads, state.policy_opt_state)
     log_alpha, alpha_opt_state = state.log_alpha, state.alpha_opt_state
-    if config.entropy == "adaptive":
-        alpha_grad = jax.grad(alpha_loss)(state.log_alpha, actor_metrics["entropy"])
+    if alpha_grad is not None:
         alpha_update, alpha_opt_state = optimizer.update(alpha_grad, state.alpha_opt_state)
         log_alpha = optax.apply_updates(state.log_alpha, alpha_update)
-
-    new_state = state._replace(
+    return state._replace(
         critic_params=optax.apply_updates(state.critic_params, critic_updates),
         policy_params=optax.apply_updates(state.policy_params, policy_updates),
         log_alpha=log_alpha,
@@ -360,8 +372,6 @@ def update(state: TrainState, batch: Batch, key: jax.Array, config: Config) -> t
         policy_opt_state=policy_opt_state,
         alpha_opt_state=alpha_opt_state,
     )
-    alpha = jnp.zeros(()) if config.entropy == "off" else jnp.exp(state.log_alpha)
-    return new_state, {**critic_metrics, **actor_metrics, "alpha": alpha}
 
 
 @partial(jax.jit, static_argnames=("config", "num_updates"))
@@ -461,15 +471,12 @@ def sac_actor_loss(policy_params: Params, critic_params: Params, alpha: jax.Arra
     """mean [ α log π(a | s, g) - min_k Q_k(s, a, g) ], a ~ π(· | s, g) reparameterised."""
     actions, log_prob = sample_action(policy_params, batch.state, batch.goal, key)
     loss = jnp.mean(alpha * log_prob - twin_q(critic_params, batch.state, actions, batch.goal))
-    mean, std = policy_gaussian(policy_params, batch.state, batch.goal)
-    return loss, {"actor_loss": loss, "entropy": -jnp.mean(log_prob), "policy_std": jnp.mean(std),
-                  "policy_saturation": jnp.mean(jnp.max(jnp.abs(mean), axis=-1) > 5.0)}
+    return loss, {"actor_loss": loss, **policy_metrics(policy_params, batch.state, batch.goal, log_prob)}
 
 
 def sac_update(state: TrainState, batch: Transitions, key: jax.Array, config: Config) -> tuple[TrainState, dict]:
     """One SAC step: critic on the TD target, actor on the pre-update critic, α toward entropy -dim(A), then
     the target networks' EMA Q̄ <- (1 - τ) Q̄ + τ Q."""
-    optimizer = make_optimizer(config)
     key_target, key_actor = jax.random.split(key)
     alpha = jnp.exp(state.log_alpha)
     target = jax.lax.stop_gradient(
@@ -479,20 +486,9 @@ def sac_update(state: TrainState, batch: Transitions, key: jax.Array, config: Co
         state.policy_params, state.critic_params, alpha, batch, key_actor)
     action_dim = batch.action.shape[-1]
     alpha_grad = jax.grad(alpha_loss)(state.log_alpha, actor_metrics["entropy"], -float(action_dim))
-
-    critic_updates, critic_opt_state = optimizer.update(critic_grads, state.critic_opt_state)
-    policy_updates, policy_opt_state = optimizer.update(policy_grads, state.policy_opt_state)
-    alpha_update, alpha_opt_state = optimizer.update(alpha_grad, state.alpha_opt_state)
-    critic_params = optax.apply_updates(state.critic_params, critic_updates)
-    new_state = state._replace(
-        critic_params=critic_params,
-        policy_params=optax.apply_updates(state.policy_params, policy_updates),
-        log_alpha=optax.apply_updates(state.log_alpha, alpha_update),
-        critic_opt_state=critic_opt_state,
-        policy_opt_state=policy_opt_state,
-        alpha_opt_state=alpha_opt_state,
-        target_critic_params=optax.incremental_update(critic_params, state.target_critic_params, config.tau),
-    )
+    new_state = apply_gradients(state, config, critic_grads, policy_grads, alpha_grad)
+    new_state = new_state._replace(target_critic_params=optax.incremental_update(
+        new_state.critic_params, state.target_critic_params, config.tau))
     return new_state, {**critic_metrics, **actor_metrics, "alpha": alpha}
 
 
