@@ -584,7 +584,8 @@ def ablate(
     grid: Optional[str] = typer.Option(None, help="Comma-separated axes to cross with both their values, e.g. "
                                                   "explore,actor-goals (the paper's 2x2 grid)."),
     task: str = typer.Option("spiral", help=f"Task: {', '.join(tasks.TASKS)}."),
-    seeds: str = typer.Option("0-4", help="Seeds of every variant, e.g. 0-9 or 3,5,8."),
+    seeds: str = typer.Option("0-9", help="Seeds of every variant, e.g. 0-4 or 3,5,8; ten by default, "
+                                               "as in RESULTS.md."),
     preset: str = typer.Option("default", metavar="|".join(PRESETS), help="Preset of every run; the settings "
                                                                           "below override it."),
     overrides: dict = None,
