@@ -29,7 +29,11 @@ AXES: dict[str, tuple[str, ...]] = {
     "actor_goals": ("mixed", "single"),
     "entropy": ("off", "adaptive"),
     "algo": ("sgcrl", "sac", "sac-her"),
+    # Not an ablation of the algorithm: the same settings on another task (ablate --against), such as the
+    # impossible goal against its reachable control. Its first value is the ablation's --task.
+    "task": tuple(tasks.TASKS),
 }
+GRID_AXES = tuple(axis for axis in AXES if axis != "task")
 # The paper ran the critic comparison at batch 32 for both critics (``fig:monolithic`` footnote).
 CRITIC_ABLATION_BATCH = 32
 

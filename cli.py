@@ -584,6 +584,9 @@ def ablate(
     grid: Optional[str] = typer.Option(None, help="Comma-separated axes to cross with both their values, e.g. "
                                                   "explore,actor-goals (the paper's 2x2 grid)."),
     task: str = typer.Option("spiral", help=f"Task: {', '.join(tasks.TASKS)}."),
+    against: Optional[str] = typer.Option(None, metavar="TASK", help="Compare --task with this task under the "
+                                          "same settings: --task impossible --against impossible-control is the "
+                                          "impossible goal against a reachable one in the same place."),
     seeds: str = typer.Option("0-9", help="Seeds of every variant, e.g. 0-4 or 3,5,8; ten by default, "
                                                "as in RESULTS.md."),
     preset: str = typer.Option("default", metavar="|".join(PRESETS), help="Preset of every run; the settings "
@@ -614,13 +617,19 @@ def ablate(
                                                  ("actor_goals", actor_goals), ("entropy", entropy)) if value}
     if algo:
         varied["algo"] = [value.strip() for value in algo.split(",")]
+    if against:
+        if against not in tasks.TASKS or against == task:
+            fail(f"--against must name a task other than --task {task!r}; allowed: "
+                 f"{', '.join(t for t in tasks.TASKS if t != task)}")
+        varied["task"] = [against]
     for axis in (grid.split(",") if grid else []):
         axis = axis.strip().replace("-", "_")
-        if axis not in analysis.AXES:
-            fail(f"unknown --grid axis {axis!r}; allowed: {', '.join(a.replace('_', '-') for a in analysis.AXES)}")
+        if axis not in analysis.GRID_AXES:
+            fail(f"unknown --grid axis {axis!r}; allowed: "
+                 f"{', '.join(a.replace('_', '-') for a in analysis.GRID_AXES)}")
         varied[axis] = list(analysis.AXES[axis])
     if not varied:
-        fail("name at least one variant: --algo, --critic, --explore, --actor-goals, --entropy or --grid")
+        fail("name at least one variant: --algo, --critic, --explore, --actor-goals, --entropy, --against or --grid")
     if resume and force:
         fail("--resume and --force exclude each other")
     try:
@@ -629,7 +638,7 @@ def ablate(
         variants = analysis.ablation_variants(base, varied)
         # Every worker busy: the variants' groups together fill the workers.
         size = group_size or launch.default_group_size(len(seed_list) * len(variants), workers)
-        if not isinstance(tasks.get_task(task), tasks.MazeTask):
+        if not all(isinstance(tasks.get_task(config.task), tasks.MazeTask) for config in variants.values()):
             size = 1
         groups = launch.plan_groups(seed_list, size)
     except ValueError as error:

@@ -149,6 +149,12 @@ TASKS: dict[str, MazeTask | SawyerTask] = {
         MazeTask("impossible", IMPOSSIBLE, start=(0.0, 0.0), goal=(8.5, 8.5), episode_length=100,
                  description="The goal is the centre of a walled-off cell: nothing can reach it "
                              "(paper §Impossible goals)."),
+        # The control of the impossible goal [OURS]: the same walls, start and horizon, with s* in the reachable
+        # cell (6, 8), the dead end farthest from the start (34 cells) and as near the walled-off cell (2.0) as any
+        # reachable point gets: what exploration does when a goal in the same place can be reached.
+        MazeTask("impossible-control", IMPOSSIBLE, start=(0.0, 0.0), goal=(6.5, 8.5), episode_length=100,
+                 description="Control for impossible: the same maze, its goal in the reachable dead end (6, 8), "
+                             "34 cells away, next to the walled-off cell."),
         MazeTask("u-maze", U5X5, start=(4.5, 4.5), goal=(2.5, 3.5), episode_length=50,
                  description="Small spiral-like corridor (not in the paper): the goal is 15 cells away behind "
                              "a wall."),

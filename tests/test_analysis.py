@@ -1,5 +1,6 @@
 """Ablations and plots: variants, the results table, `sgcrl-mini ablate` and `sgcrl-mini plot` end to end."""
 
+import dataclasses
 import json
 import math
 import os
@@ -40,7 +41,16 @@ def test_critic_ablation_runs_both_critics_at_batch_32_with_the_same_update_rati
     assert {c.updates_per_env_step for c in variants.values()} == {base.updates_per_env_step}
 
 
-@pytest.mark.parametrize("axis,value", [(axis, values[1]) for axis, values in analysis.AXES.items()])
+def test_against_runs_the_same_settings_on_the_other_task():
+    base = sm.make_config("default", task="impossible", batch_size=64)
+    variants = analysis.ablation_variants(base, {"task": ["impossible-control"]})
+    assert list(variants) == ["task=impossible", "task=impossible-control"]
+    assert [c.task for c in variants.values()] == ["impossible", "impossible-control"]
+    control = variants["task=impossible-control"]
+    assert dataclasses.replace(control, task="impossible") == variants["task=impossible"]
+
+
+@pytest.mark.parametrize("axis,value", [(axis, analysis.AXES[axis][1]) for axis in analysis.GRID_AXES])
 def test_every_variant_takes_a_real_update(axis, value):
     config = sm.make_config("default", hidden=(16, 16), repr_dim=8, batch_size=16, **{axis: value})
     state = sm.init_train_state(jax.random.key(0), config, 2, 2)
@@ -101,6 +111,9 @@ def test_ablate_runs_end_to_end_and_plot_reads_it(tmp_path):
     (["ablate", "--critic", "mlp"], "critic must be one of inner, monolithic; got 'mlp'"),
     (["ablate", "--grid", "explore,colour"], "unknown --grid axis 'colour'; allowed: critic, explore"),
     (["ablate"], "name at least one variant"),
+    (["ablate", "--task", "impossible", "--against", "impossible"],
+     "--against must name a task other than --task 'impossible'; allowed: spiral, impossible-control"),
+    (["ablate", "--grid", "task"], "unknown --grid axis 'task'"),
     (["plot", "nowhere"], "neither a run directory"),
 ])
 def test_bad_ablation_and_plot_input_gets_one_line_and_exit_code_2(args, message, tmp_path):

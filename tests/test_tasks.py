@@ -39,6 +39,18 @@ def test_impossible_goal_cell_is_isolated_and_never_within_reach():
     assert np.linalg.norm(closest - goal, axis=1).min() >= 1.5 - 1e-9
 
 
+def test_the_impossible_goals_control_is_the_same_maze_with_its_goal_in_the_farthest_reachable_cell():
+    impossible, control = tasks.get_task("impossible"), tasks.get_task("impossible-control")
+    assert (control.walls == impossible.walls).all()
+    assert control.start == impossible.start and control.episode_length == impossible.episode_length
+    dist = tasks.maze_distances(control.walls, (0, 0))
+    goal_cell = tuple(tasks.cell_of(control.single_goal, control.walls.shape))
+    assert goal_cell == (6, 8) and dist[goal_cell] == dist.max() == 34
+    # As near the walled-off goal as the nearest reachable point gets (1.5 from it), and itself reachable.
+    assert np.linalg.norm(control.single_goal - impossible.single_goal) == pytest.approx(2.0)
+    assert control.success(np.array([6.5, 8.5]), control.single_goal)
+
+
 def test_a_move_into_a_wall_leaves_that_coordinate_unchanged_and_the_other_slides():
     envs = spiral_envs()
     envs.states = np.array([[1.05, 1.5]])  # cell (1, 1); row 0 above it is all wall
