@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 from IPython.display import Image, display
+from matplotlib.figure import Figure
 
 import analysis
 import sgcrl_mini as sm
@@ -91,10 +92,11 @@ display(Image(filename=run_dir / "plot.png"))
 # straight toward $(10, 10)$ and stops in the corner of cell $(7, 6)$, 51 cells from the goal. $\psi(s^*)$ is
 # the critic's extrapolation (notebook 3), and it rises in a straight line toward $(10, 10)$ (BENCHMARKS.md,
 # Findings), so the greedy action points down-right, into that corner. A run of this notebook's size shows
-# only that fixed point: every evaluation ends there or one cell short of it, in $(6, 6)$, and none succeeds. In the default preset's full runs
-# (BENCHMARKS.md, section 3) the policy let go of the corner in nine seeds of ten, by 2.7M env steps; its
-# episodes then went farther along the corridor, and half the seeds reached $s^*$; `sgcrl-mini train spiral`
-# runs one (about 10 minutes on one core).
+# only that fixed point: every evaluation ends there or one cell short of it, in $(6, 6)$, and none succeeds.
+# Over millions of env steps some seeds let go of the corner, and then their episodes run along the whole
+# corridor within a few hundred thousand env steps; most seeds never do (README, "Status of the spiral": with
+# the default preset, 1 of 10 seeds solved the spiral within 4M env steps, 2 of 10 within 8M). The next section
+# shows a seed that did.
 
 # %%
 print("where each evaluation ended, in cells from s* along the corridor:",
@@ -102,6 +104,50 @@ print("where each evaluation ended, in cells from s* along the corridor:",
 assert tasks.maze_distances(spiral.walls, (7, 6))[10, 10] == 51
 ends = [row["eval/final_goal_distance_cells"] for row in rows]
 assert summary["best_eval_success"] == 0 and set(ends) <= {51, 52} and ends.count(51) > 0.8 * len(ends)
+
+# %% [markdown]
+# ## A seed in which exploration emerges
+#
+# `results/spiral_emergence_seed0.json` is the record of one long run (seed 0 of
+# `sgcrl-mini train spiral --seeds 0-9 --steps 4000000 --refresh-every 5`, the release's within-episode policy
+# refresh; 1 h 46 min for the ten seeds on two cores): its evaluations, the closest approach of its
+# training episodes to $s^*$, and the greedy evaluation trajectory at four points. For 2.5M env steps it is
+# the run above, parked in the corner; then, with no reward and nothing changed, its training episodes go
+# farther along the corridor, reach $s^*$, and the greedy policy follows them.
+
+# %%
+record = json.loads((Path(analysis.__file__).parent / "results" / "spiral_emergence_seed0.json").read_text())
+evals, episodes = record["evaluations"], record["episodes"]
+
+figure = Figure(figsize=(12, 4), layout="constrained")
+curve, closest, maze = figure.subplots(1, 3)
+curve.plot(np.array(evals["env_steps"]) / 1e6, evals["eval_success"], lw=1, label="eval success on s*")
+curve.plot(np.array(evals["env_steps"]) / 1e6, np.array(evals["cells_visited"]) / 55, label="cells visited / 55")
+curve.set(xlabel="env steps (millions)", title="evaluations")
+curve.legend()
+closest.plot(np.array(episodes["env_steps"]) / 1e6, episodes["closest_goal_distance_cells"])
+closest.set(xlabel="env steps (millions)", ylabel="cells from s*",
+            title=f"training episodes: closest to s* (best of {episodes['per']})")
+analysis.draw_maze(maze, spiral)
+for steps, states in record["trajectories"].items():
+    states = np.array(states)
+    maze.plot(states[:, 1], states[:, 0], lw=2, label=f"{int(steps) / 1e6:.2f}M")
+maze.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0))
+maze.set_title("greedy episode on s*")
+figure.savefig(run_dir / "emergence.png")
+display(Image(filename=run_dir / "emergence.png"))
+
+# %%
+steps, ends = np.array(evals["env_steps"]), np.array(evals["final_goal_distance_cells"])
+frontier = evals["closest_goal_distance_cells"][0]  # the random warm-up's closest approach to s*
+first_good = steps[np.argmax(np.array(evals["eval_success"]) >= 0.9)]
+past_warmup = np.array(episodes["env_steps"])[np.argmax(np.array(episodes["closest_goal_distance_cells"]) < frontier)]
+print(f"warm-up's frontier: {frontier:.0f} cells from s*; episodes first went past it by {past_warmup:,} env "
+      f"steps; first successful training episode: episode {record['first_success_episode']:,}; first greedy "
+      f"evaluation with success >= 0.9 at {first_good:,} env steps")
+assert (ends[steps <= 2_500_000] >= 51).all()  # parked: every evaluation ends in the corner or behind it
+assert 2_500_000 < past_warmup < record["first_success_episode"] * spiral.episode_length < first_good < 3_000_000
+assert evals["eval_success"][-1] >= 0.9  # the episodes led, the greedy policy followed, and it stayed solved
 
 # %% [markdown]
 # ## The trained policy, loaded back
