@@ -109,10 +109,11 @@ def summarize(runs_by_variant: dict[str, list[dict]]) -> dict:
 
 
 def curves(runs: list[dict], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Env steps, mean and standard error over seeds of ``key`` along the learning curve (cut to the shortest)."""
+    """Env steps, mean and standard error over seeds of ``key`` along the learning curve (cut to the shortest);
+    NaN, a gap in the line, where a seed logged none (the closest approach to an unreachable s*)."""
     length = min(len(run["rows"]) for run in runs)
     steps = np.array([row["env_steps"] for row in runs[0]["rows"][:length]])
-    values = np.array([[row.get(key) or 0.0 for row in run["rows"][:length]] for run in runs], dtype=np.float64)
+    values = np.array([series(run["rows"][:length], key) for run in runs])
     se = values.std(axis=0, ddof=1) / math.sqrt(len(runs)) if len(runs) > 1 else np.zeros(length)
     return steps, values.mean(axis=0), se
 

@@ -643,7 +643,7 @@ def ablate(
         groups = launch.plan_groups(seed_list, size)
     except ValueError as error:
         fail(str(error))
-    name = "-".join(f"{axis}" for axis in varied) + f"-{task}"
+    name = "-".join([axis for axis in varied if axis != "task"] + [task]) + (f"-against-{against}" if against else "")
     out = out if out is not None else Path("ablations") / name
     plan = json.loads(json.dumps({"task": task, "preset": preset, "seeds": seed_list, "groups": groups,
                                   "varied": varied, "variants": {v: c.to_json() for v, c in variants.items()}}))

@@ -70,6 +70,15 @@ def test_mean_and_standard_error():
     assert analysis.mean_se([]) == (None, None)
 
 
+def test_a_curve_has_a_gap_where_the_seeds_logged_no_value_not_a_zero():
+    # The closest approach to an unreachable s* (the impossible goal) is logged as null: no distance, not 0.
+    runs = [{"rows": [{"env_steps": 100, "d": None}, {"env_steps": 200, "d": 3.0}]},
+            {"rows": [{"env_steps": 100, "d": None}, {"env_steps": 200, "d": 5.0}]}]
+    steps, mean, se = analysis.curves(runs, "d")
+    assert steps.tolist() == [100, 200] and np.isnan(mean[0]) and np.isnan(se[0])
+    assert mean[1] == 4.0 and se[1] == pytest.approx(1.0)
+
+
 def test_ablate_runs_end_to_end_and_plot_reads_it(tmp_path):
     out = tmp_path / "ablation"
     # The baselines of fig:baselines are variants like any other: SGCRL, SAC and SAC + HER.
