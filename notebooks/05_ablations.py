@@ -134,6 +134,53 @@ assert quadratic_fit(norms) > 0.99  # a smooth bowl: no walls
 assert peaks == [(11.0, 11.0)] * 2 and lows == [(0.0, 0.0)] * 2 and norms.max() > initial_norms.max()
 
 # %% [markdown]
+# ## The measured comparisons
+#
+# Runs that separate variants take millions of env steps and ten seeds, hours on a laptop; their results are
+# saved in `results/` (the `results.json` that `sgcrl-mini ablate` writes, or the same summary of group
+# directories), and RESULTS.md gives each its command, wall time and verdict. Three of them, read back:
+#
+# * **SGCRL against the reward-driven baselines** (fig. `baselines`). On the small u-maze at 64k env steps,
+#   SAC + HER, given the sparse reward and relabelled goals, solves it where SGCRL does not; on the spiral at
+#   4M env steps SAC + HER parks in every seed, where SGCRL's seeds sometimes explore and solve it.
+# * **The impossible goal against a reachable one in the same place** (fig. `impossible`): both agents head
+#   for their goal and stop against the same walls; they visit the same cells.
+
+# %%
+import json
+
+saved = Path(analysis.__file__).parent / "results"
+
+
+def table(name: str) -> dict:
+    results = json.loads((saved / f"{name}.json").read_text())["results"]
+    print(name)
+    for variant, entry in results.items():
+        print(f"  {variant:30s} best eval success {entry['best_eval_success']:.2f} ± {entry['best_eval_success_se']:.2f}"
+              f" | seeds never at s*: {entry['never_succeeded']}/{len(entry['seeds'])}"
+              f" | cells visited {entry['cells_visited']:.1f} ± {entry['cells_visited_se']:.1f}")
+    return results
+
+
+umaze, spiral, impossible = table("umaze-baselines"), table("spiral-baselines"), table("impossible-control")
+display(Image(filename=saved / "spiral-baselines.png"))
+display(Image(filename=saved / "impossible-ends.png"))
+
+# %%
+# u-maze: SAC + HER reaches s* in every seed and solves it at some evaluation more often than SGCRL does.
+assert umaze["algo=sac-her"]["never_succeeded"] == 0 and umaze["algo=sgcrl"]["never_succeeded"] > 0
+assert umaze["algo=sac-her"]["best_eval_success"] > umaze["algo=sgcrl"]["best_eval_success"]
+# spiral: SAC + HER never reaches s*, and explores less than SGCRL with the within-episode refresh.
+her, sgcrl = spiral["algo=sac-her"], spiral["sgcrl --refresh-every 5"]
+assert her["never_succeeded"] == 10 and sgcrl["never_succeeded"] < 10
+assert her["cells_visited"] < sgcrl["cells_visited"]
+# impossible goal and control: the same cells, within two standard errors.
+stuck, control = impossible["task=impossible"], impossible["task=impossible-control"]
+assert control["never_succeeded"] == stuck["never_succeeded"] == 10
+assert abs(stuck["cells_visited"] - control["cells_visited"]) < 2 * max(stuck["cells_visited_se"],
+                                                                        control["cells_visited_se"])
+
+# %% [markdown]
 # ## Exercises
 # 1. Add `"actor_goals": ["single"]` to the ablation: the paper's 2×2 grid. Which of the four does best here?
 # 2. Run the monolithic critic (`{"critic": ["monolithic"]}`): both critics then use batch 32. Why does the
