@@ -1,6 +1,7 @@
 """The impossible goal against its control, read off an ablation directory.
 
-    python benchmarks/impossible.py ablations/impossible-against-impossible-control [--figure results/impossible-ends.png]
+    python benchmarks/impossible.py ABLATION_DIR [--figure PNG]
+    python benchmarks/impossible.py ablations/impossible-against-impossible-control --figure results/impossible-ends.png
 
 For ``sgcrl-mini ablate --task impossible --against impossible-control``: per variant, the reachable cells
 visited (of the maze's 47) at fractions of the budget as mean ± standard error over seeds, the seeds that

@@ -156,7 +156,8 @@ def table(name: str) -> dict:
     results = json.loads((saved / f"{name}.json").read_text())["results"]
     print(name)
     for variant, entry in results.items():
-        print(f"  {variant:30s} best eval success {entry['best_eval_success']:.2f} ± {entry['best_eval_success_se']:.2f}"
+        print(f"  {variant:30s} best eval success {entry['best_eval_success']:.2f}"
+              f" ± {entry['best_eval_success_se']:.2f}"
               f" | seeds never at s*: {entry['never_succeeded']}/{len(entry['seeds'])}"
               f" | cells visited {entry['cells_visited']:.1f} ± {entry['cells_visited_se']:.1f}")
     return results
