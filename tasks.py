@@ -150,8 +150,9 @@ TASKS: dict[str, MazeTask | SawyerTask] = {
                  description="The goal is the centre of a walled-off cell: nothing can reach it "
                              "(paper §Impossible goals)."),
         # The control of the impossible goal [OURS]: the same walls, start and horizon, with s* in the reachable
-        # cell (6, 8), the dead end farthest from the start (34 cells) and as near the walled-off cell (2.0) as any
-        # reachable point gets: what exploration does when a goal in the same place can be reached.
+        # cell (6, 8), the dead end farthest from the start (34 cells) and one of the two reachable cells next to the
+        # walled-off one (its centre 2.0 from the impossible goal): what exploration does when a goal in the same
+        # place can be reached.
         MazeTask("impossible-control", IMPOSSIBLE, start=(0.0, 0.0), goal=(6.5, 8.5), episode_length=100,
                  description="Control for impossible: the same maze, its goal in the reachable dead end (6, 8), "
                              "34 cells away, next to the walled-off cell."),

@@ -110,7 +110,9 @@ assert summary["best_eval_success"] == 0 and set(ends) <= {51, 52} and ends.coun
 #
 # `results/spiral_emergence_seed0.json` is the record of one long run (seed 0 of
 # `sgcrl-mini train spiral --seeds 0-9 --steps 4000000 --refresh-every 5`, the release's within-episode policy
-# refresh; 1 h 46 min for the ten seeds on two cores): its evaluations, the closest approach of its
+# refresh; 1 h 46 min for the ten seeds on two cores; the record is written by
+# `python benchmarks/results_files.py emergence runs/refresh5/seed0 results/spiral_emergence_seed0.json
+# 1000000,2500800,2851200,4000000`): its evaluations, the closest approach of its
 # training episodes to $s^*$, and the greedy evaluation trajectory at four points. For 2.5M env steps it is
 # the run above, parked in the corner; then, with no reward and nothing changed, its training episodes go
 # farther along the corridor, reach $s^*$, and the greedy policy follows them.

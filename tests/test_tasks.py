@@ -46,7 +46,7 @@ def test_the_impossible_goals_control_is_the_same_maze_with_its_goal_in_the_fart
     dist = tasks.maze_distances(control.walls, (0, 0))
     goal_cell = tuple(tasks.cell_of(control.single_goal, control.walls.shape))
     assert goal_cell == (6, 8) and dist[goal_cell] == dist.max() == 34
-    # As near the walled-off goal as the nearest reachable point gets (1.5 from it), and itself reachable.
+    # Next to the walled-off cell (its centre 2.0 from the impossible goal), and itself reachable.
     assert np.linalg.norm(control.single_goal - impossible.single_goal) == pytest.approx(2.0)
     assert control.success(np.array([6.5, 8.5]), control.single_goal)
 
