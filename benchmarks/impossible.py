@@ -12,7 +12,6 @@ episodes of the last fifth of training end: the cells, with how many of those ep
 
 import collections
 import json
-import math
 import statistics
 import sys
 from pathlib import Path
@@ -20,15 +19,15 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
+import analysis  # noqa: E402
 import tasks  # noqa: E402
 
 REACHABLE = 47  # the impossible maze's cells reachable from (0, 0) (tests/test_tasks.py)
 
 
 def mean_se(values: list[float]) -> str:
-    if len(values) < 2:
-        return f"{values[0]:.1f}" if values else "-"
-    return f"{statistics.mean(values):.1f} ± {statistics.stdev(values) / math.sqrt(len(values)):.1f}"
+    mean, se = analysis.mean_se(values)
+    return "-" if mean is None else f"{mean:.1f} ± {se:.1f}"
 
 
 def variant_facts(variant_dir: Path, seeds: list[int], fractions=(0.1, 0.25, 0.5, 1.0)) -> dict:
@@ -53,8 +52,6 @@ def variant_facts(variant_dir: Path, seeds: list[int], fractions=(0.1, 0.25, 0.5
 
 def figure(facts_by_variant: dict[str, dict], path: Path) -> None:
     from matplotlib.figure import Figure
-
-    import analysis
 
     fig = Figure(figsize=(5 * len(facts_by_variant), 5), layout="constrained")
     for ax, (variant, facts) in zip(fig.subplots(1, len(facts_by_variant)), facts_by_variant.items()):
