@@ -691,7 +691,7 @@ def ablate(
         print(f"error: {error}", file=sys.stderr)
         raise typer.Exit(1)
     unfinished = [f"{v}/seed{s}" for v in variants for s in seed_list
-                  if launch.seed_status(out / v / f"seed{s}") != ("done",)]
+                  if launch.seed_status(out / v / f"seed{s}", variants[v].env_steps) != ("done",)]
     if unfinished:
         console.print(f"stopped with {len(unfinished)} run(s) unfinished; continue with: "
                       f"sgcrl-mini ablate ... --out {out} --resume")

@@ -87,25 +87,28 @@ def plan_groups(seeds: list[int], group_size: int) -> list[list[int]]:
     return [seeds[i:i + group_size] for i in range(0, len(seeds), group_size)]
 
 
-def seed_status(run_dir: Path) -> tuple:
-    """('done',) for a finished run, ('resume', env_steps) for one with a checkpoint, ('new',) otherwise."""
+def seed_status(run_dir: Path, budget: int) -> tuple:
+    """('done',) for a run finished at ``budget`` env steps or more, ('resume', env_steps) for one with a
+    checkpoint (a run finished at a smaller budget is extended from its last one), ('new',) otherwise."""
     summary = run_dir / "summary.json"
-    if summary.exists() and rundir.read_json(summary).get("finished"):
-        return ("done",)
+    if summary.exists():
+        finished = rundir.read_json(summary)
+        if finished.get("finished") and finished["env_steps"] >= budget:
+            return ("done",)
     if (run_dir / "checkpoint.json").exists() and (run_dir / "checkpoint.npz").exists():
         return ("resume", rundir.read_json(run_dir / "checkpoint.json")["counters"]["env_steps"])
     return ("new",)
 
 
 def jobs_for(groups: list[list[int]], config_of: Callable[[int], dict], dir_of: Callable[[int], Path]) -> list[Job]:
-    """The jobs that bring every seed of ``groups`` to the end of its budget: finished seeds are left alone,
+    """The jobs that bring every seed of ``groups`` to the end of its budget: seeds finished at it are left alone,
     started ones resume from their checkpoints, missing ones start afresh. A group whose seeds stand at
     different places (a run killed while it wrote their checkpoints) is split by where they stand."""
     jobs = []
     for group in groups:
         parts: dict[tuple, list[int]] = {}
         for seed in group:
-            parts.setdefault(seed_status(dir_of(seed)), []).append(seed)
+            parts.setdefault(seed_status(dir_of(seed), config_of(seed)["env_steps"]), []).append(seed)
         for status, seeds in parts.items():
             if status == ("done",):
                 continue

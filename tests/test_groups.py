@@ -152,6 +152,18 @@ def test_a_killed_group_resumes_to_the_rows_of_the_uninterrupted_one(tmp_path, r
     assert_same_seeds(out, reference, range(4))
 
 
+def test_a_finished_group_resumed_with_a_larger_budget_trains_every_seed_on_to_it(tmp_path, reference):
+    out = tmp_path / "extended"
+    subprocess.run(["cp", "-r", str(reference), str(out)], check=True)
+    result = cli("--out", str(out), "--resume", "--steps", "7600", "--jobs", "1")
+    assert result.returncode == 0, result.stderr
+    for seed in range(4):
+        summary = json.loads((out / f"seed{seed}" / "summary.json").read_text())
+        assert summary["finished"] and summary["env_steps"] == 7600, seed
+        before, after = rows(reference / f"seed{seed}"), rows(out / f"seed{seed}")
+        assert len(after) > len(before) and after[:len(before)] == before, seed
+
+
 @pytest.mark.parametrize("whole_group", [True, False], ids=["ctrl-c", "kill-int-parent"])
 def test_ctrl_c_stops_every_worker_with_a_checkpoint_and_resume_finishes(tmp_path, reference, whole_group):
     out = tmp_path / "interrupted"
