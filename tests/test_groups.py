@@ -225,7 +225,8 @@ def test_the_seed_axis_is_sharded_over_several_devices(tmp_path):
         "assert len(jax.local_devices()) == 2 and len(tree['w'].sharding.device_set) == 2\n"
         "c = sm.make_config('default', task='open', env_steps=1200, num_envs=4, hidden=(16, 16), batch_size=8,"
         " warmup_steps=400, eval_every=400, eval_episodes=2)\n"
-        "s = sm.train_group([dataclasses.replace(c, seed=i) for i in (0, 1)], [sys.argv[1] + '/a', sys.argv[1] + '/b'])\n"
+        "s = sm.train_group([dataclasses.replace(c, seed=i) for i in (0, 1)],"
+        " [sys.argv[1] + '/a', sys.argv[1] + '/b'])\n"
         "assert all(x['finished'] and x['updates'] == 250 for x in s)\n")
     env = {**os.environ, "PYTHONPATH": str(ROOT), "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
     result = subprocess.run([sys.executable, "-c", script, str(tmp_path)], capture_output=True, text=True, env=env)
