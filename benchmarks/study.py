@@ -9,7 +9,8 @@ seeds solved (an evaluation with success >= 0.9) with the 95 % Wilson interval, 
 evaluation is >= 0.9 too ("stays solved"), the median env steps to the first evaluation >= 0.9 and to the first
 successful training episode (seeds that never got there count as slowest; the median is '-' where fewer than
 half got there), the median first-success episode, and the median cells visited at 1M, 2M, 4M env steps and
-at the end. Env steps, not wall time, compare settings: the seeds of a group share one wall clock.
+at the end, and how many seeds' last 1,000 training episodes (the stochastic policy) reached s* at all, with the
+largest such success rate. Env steps, not wall time, compare settings: the seeds of a group share one wall clock.
 """
 
 import csv
@@ -25,6 +26,7 @@ from analysis import wilson_interval  # noqa: E402
 # A seed "explored" when it visited more of the spiral than chance does: 40,000 uniformly random episodes from
 # the start (a 4M-step budget's worth) visit 27 cells, 10,000 visit 25 and the 112 of the warm-up 19.
 EXPLORED_CELLS = 28
+LATE_EPISODES = 1000
 
 
 def seed_dirs(path: Path) -> list[Path]:
@@ -37,7 +39,9 @@ def seed_dirs(path: Path) -> list[Path]:
 def seed_facts(run_dir: Path) -> dict:
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     with open(run_dir / "episodes.csv", newline="") as f:
-        first = next((e for e in csv.DictReader(f) if e["single_goal_success"] == "1"), None)
+        episodes = list(csv.DictReader(f))
+    first = next((e for e in episodes if e["single_goal_success"] == "1"), None)
+    late = [e["single_goal_success"] == "1" for e in episodes[-LATE_EPISODES:]]
     solved = next((r for r in rows if r["eval/success"] >= 0.9), None)
 
     def cells_at(env_steps: int):
@@ -52,7 +56,9 @@ def seed_facts(run_dir: Path) -> dict:
             "first_success_episode": None if first is None else int(first["episode"]),
             "first_success_env_steps": None if first is None else int(first["env_steps"]),
             "cells": {m: cells_at(m * 1_000_000) for m in (1, 2, 4)} | {"end": rows[-1]["train/cells_visited"]},
-            "closest": rows[-1]["train/closest_goal_distance_cells"]}
+            "closest": rows[-1]["train/closest_goal_distance_cells"],
+            # How often the stochastic policy of training reaches s* now, beside the greedy one of evaluation.
+            "late_training_success": sum(late) / max(len(late), 1)}
 
 
 def median_or_dash(values: list, count: int) -> str:
@@ -64,7 +70,8 @@ def median_or_dash(values: list, count: int) -> str:
 
 def main(paths: list[str]) -> None:
     header = ("setting", "env steps", "explored", "solved", "95% interval", "stays solved",
-              "median env steps to eval>=0.9", "median first-success episode", "median cells 1M/2M/4M/end")
+              "median env steps to eval>=0.9", "median first-success episode", "median cells 1M/2M/4M/end",
+              f"training success, last {LATE_EPISODES:,} episodes (seeds > 0; max)")
     print(" | ".join(header))
     print(" | ".join("---" for _ in header))
     for path in map(Path, paths):
@@ -80,7 +87,9 @@ def main(paths: list[str]) -> None:
                           f"{sum(f['stays_solved'] for f in facts)}/{n}",
                           median_or_dash([f["solved_at"] for f in solved], n),
                           median_or_dash([f["first_success_episode"] for f in facts
-                                          if f["first_success_episode"] is not None], n), cells]))
+                                          if f["first_success_episode"] is not None], n), cells,
+                          f"{sum(f['late_training_success'] > 0 for f in facts)}/{n}; "
+                          f"{max(f['late_training_success'] for f in facts):.2f}"]))
     for path in map(Path, paths):
         for d in seed_dirs(path):
             if (d / "metrics.jsonl").exists():
