@@ -49,6 +49,9 @@ class Config:
     entropy: str = _param("off", "Entropy coefficient α: 'off' = 0 as released; 'adaptive' = target entropy 0 "
                                  "(the paper's text); 'fixed' = 1 (log α = 0, as the release's comment reads). "
                                  "SAC always adapts α toward entropy -dim(A).")
+    target_entropy: float = _param(0.0, "Entropy that '--entropy adaptive' steers the policy to: 0 as the paper's "
+                                        "text says; -2 (= -dim(A) on the maze, SAC's usual target) lets its std "
+                                        "shrink further, so the greedy policy stays nearer the sampled one.")
     batch_size: int = _param(256, "Minibatch size B: rows of the B×B logits matrix.")
     batches: str = _param("iid", "Rows of a batch: 'iid' = each its own episode and time; 'episodes' = each "
                                  "fused call walks B episodes through consecutive times, as the release does.")
@@ -108,6 +111,8 @@ class Config:
             raise ValueError(f"gamma must be in (0, 1); got {self.gamma!r}")
         if not self.learning_rate > 0 or not self.adam_eps > 0:
             raise ValueError("learning_rate and adam_eps must be > 0")
+        if not math.isfinite(self.target_entropy):
+            raise ValueError(f"target_entropy must be a finite number; got {self.target_entropy!r}")
         if not self.updates_per_env_step > 0:
             raise ValueError(f"updates_per_env_step must be > 0; got {self.updates_per_env_step!r}")
         if self.buffer_steps < self.warmup_steps:

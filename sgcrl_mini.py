@@ -302,7 +302,7 @@ def policy_metrics(policy_params: Params, states, goals, log_prob) -> dict:
             "policy_saturation": jnp.mean(jnp.max(jnp.abs(mean), axis=-1) > 5.0)}
 
 
-def alpha_loss(log_alpha: jax.Array, entropy: jax.Array, target_entropy: float = 0.0) -> jax.Array:
+def alpha_loss(log_alpha: jax.Array, entropy: jax.Array, target_entropy: float) -> jax.Array:
     """α·(H - target): α shrinks while the entropy H is above target (adaptive option, SPEC §5)."""
     return jnp.exp(log_alpha) * jax.lax.stop_gradient(entropy - target_entropy)
 
@@ -348,7 +348,7 @@ def update(state: TrainState, batch: Batch, key: jax.Array, config: Config) -> t
         state.policy_params, state.critic_params, state.log_alpha, batch, key, config)
     alpha_grad = None
     if config.entropy == "adaptive":
-        alpha_grad = jax.grad(alpha_loss)(state.log_alpha, actor_metrics["entropy"])
+        alpha_grad = jax.grad(alpha_loss)(state.log_alpha, actor_metrics["entropy"], config.target_entropy)
     new_state = apply_gradients(state, config, critic_grads, policy_grads, alpha_grad)
     alpha = jnp.zeros(()) if config.entropy == "off" else jnp.exp(state.log_alpha)
     return new_state, {**critic_metrics, **actor_metrics, "alpha": alpha}

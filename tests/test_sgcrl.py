@@ -367,6 +367,17 @@ def test_adaptive_alpha_moves_the_entropy_toward_target_zero(std_bias, direction
     assert np.sign(float(new_state.log_alpha) - float(state.log_alpha)) == direction
 
 
+@pytest.mark.parametrize("offset,direction", [(-1.0, -1), (+1.0, +1)])
+def test_target_entropy_is_where_adaptive_alpha_turns(offset, direction):
+    """The same policy and batch: α falls when its entropy is above --target-entropy and rises when below."""
+    state = sm.init_train_state(KEY, small_config(entropy="adaptive"), 2, 2)
+    batch = random_batch(scale=1.0)
+    _, metrics = sm.update(state, batch, KEY, small_config(entropy="adaptive"))
+    entropy = float(metrics["entropy"])
+    new_state, _ = sm.update(state, batch, KEY, small_config(entropy="adaptive", target_entropy=entropy + offset))
+    assert np.sign(float(new_state.log_alpha) - float(state.log_alpha)) == direction
+
+
 def test_fixed_entropy_holds_alpha_at_one_and_charges_log_prob():
     config, off = small_config(entropy="fixed"), small_config()
     state = sm.init_train_state(KEY, config, 2, 2)
