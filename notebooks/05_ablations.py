@@ -141,8 +141,10 @@ assert peaks == [(11.0, 11.0)] * 2 and lows == [(0.0, 0.0)] * 2 and norms.max() 
 # directories), and RESULTS.md gives each its command, wall time and verdict. Three of them, read back:
 #
 # * **SGCRL against the reward-driven baselines** (fig. `baselines`). On the small u-maze at 64k env steps,
-#   SAC + HER, given the sparse reward and relabelled goals, solves it where SGCRL does not; on the spiral at
-#   4M env steps SAC + HER parks in every seed, where SGCRL's seeds sometimes explore and solve it.
+#   SAC + HER, given the sparse reward and relabelled goals, solves it where SGCRL does not; on the spiral, at
+#   the default 8M env steps, SAC + HER parks in every seed for its first 4M and reaches s* in two seeds near
+#   the end, about three times as many episodes in as SGCRL's seeds that reach it (none of either solves
+#   reliably).
 # * **The impossible goal against a reachable one in the same place** (fig. `impossible`): both agents head
 #   for their goal and stop against the same walls; they visit the same cells.
 
@@ -171,10 +173,12 @@ display(Image(filename=saved / "impossible-ends.png"))
 # u-maze: SAC + HER reaches s* in every seed and solves it at some evaluation more often than SGCRL does.
 assert umaze["algo=sac-her"]["never_succeeded"] == 0 and umaze["algo=sgcrl"]["never_succeeded"] > 0
 assert umaze["algo=sac-her"]["best_eval_success"] > umaze["algo=sgcrl"]["best_eval_success"]
-# spiral: SAC + HER never reaches s*, and explores less than SGCRL with the within-episode refresh.
-her, sgcrl = spiral["algo=sac-her"], spiral["sgcrl --refresh-every 5"]
-assert her["never_succeeded"] == 10 and sgcrl["never_succeeded"] < 10
-assert her["cells_visited"] < sgcrl["cells_visited"]
+# spiral: SAC + HER reaches s* in fewer seeds than SGCRL with the within-episode refresh, and more than twice
+# as many episodes in as either SGCRL setting that reaches it (its run had twice their env steps).
+her, sgcrl = spiral["algo=sac-her (8M)"], spiral["sgcrl --refresh-every 5"]
+ratio1 = spiral["sgcrl --updates-per-env-step 1 (2M)"]
+assert her["never_succeeded"] > sgcrl["never_succeeded"]
+assert her["first_success_episode"] > 2 * max(sgcrl["first_success_episode"], ratio1["first_success_episode"])
 # impossible goal and control: the same cells, within two standard errors.
 stuck, control = impossible["task=impossible"], impossible["task=impossible-control"]
 assert control["never_succeeded"] == stuck["never_succeeded"] == 10
