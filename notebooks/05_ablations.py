@@ -174,7 +174,7 @@ display(Image(filename=saved / "impossible-ends.png"))
 assert umaze["algo=sac-her"]["never_succeeded"] == 0 and umaze["algo=sgcrl"]["never_succeeded"] > 0
 assert umaze["algo=sac-her"]["best_eval_success"] > umaze["algo=sgcrl"]["best_eval_success"]
 # spiral: SAC + HER reaches s* in fewer seeds than SGCRL with the within-episode refresh, and more than twice
-# as many episodes in as either SGCRL setting that reaches it (its run had twice their env steps).
+# as many episodes in as either SGCRL setting that reaches it (its run had two to four times their env steps).
 her, sgcrl = spiral["algo=sac-her (8M)"], spiral["sgcrl --refresh-every 5"]
 ratio1 = spiral["sgcrl --updates-per-env-step 1 (2M)"]
 assert her["never_succeeded"] > sgcrl["never_succeeded"]
