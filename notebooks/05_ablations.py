@@ -140,11 +140,11 @@ assert peaks == [(11.0, 11.0)] * 2 and lows == [(0.0, 0.0)] * 2 and norms.max() 
 # saved in `results/` (the `results.json` that `sgcrl-mini ablate` writes, or the same summary of group
 # directories), and RESULTS.md gives each its command, wall time and verdict. Three of them, read back:
 #
-# * **SGCRL against the reward-driven baselines** (fig. `baselines`). On the small u-maze at 64k env steps,
-#   SAC + HER, given the sparse reward and relabelled goals, solves it where SGCRL does not; on the spiral, at
-#   the default 8M env steps, SAC + HER parks in every seed for its first 4M and reaches s* in two seeds near
-#   the end, about three times as many episodes in as SGCRL's seeds that reach it (none of either solves
-#   reliably).
+# * **SGCRL against the reward-driven baselines on the u-maze** (fig. `baselines`): at 64k env steps SAC + HER,
+#   given the sparse reward and relabelled goals, solves it where SGCRL does not.
+# * **The same on the spiral**, at the default 8M env steps: SAC + HER parks in every seed for its first 4M and
+#   reaches s* in two seeds near the end, more than twice as many episodes in as the SGCRL settings whose seeds
+#   reach it (the within-episode refresh, the paper's update ratio; none of either solves reliably).
 # * **The impossible goal against a reachable one in the same place** (fig. `impossible`): both agents head
 #   for their goal and stop against the same walls; they visit the same cells.
 
