@@ -228,9 +228,6 @@ def train(
     if seed is not None and seeds is not None:
         fail("--seed and --seeds exclude each other: --seeds 0-9 trains seeds 0 to 9, --seed 3 one seed")
     seed_list = parse_seed_list(seeds) if seeds is not None else None
-    launch.single_threaded_xla()
-    import sgcrl_mini
-
     options = dict(task=task, seed=seed, **overrides)
     if resume and force:
         fail("--resume and --force exclude each other: --resume continues a run, --force overwrites it")
@@ -240,12 +237,12 @@ def train(
         if resume and out is not None and (out / "group.json").exists():
             if seed_list is not None or group_size is not None:
                 raise ValueError("--resume keeps the group's seeds and groups; drop --seeds and --group-size")
-            plan, config = resumed_group(sgcrl_mini, out, preset, options)
+            plan, config = resumed_group(out, preset, options)
             run_dir = out
         elif resume:
-            run_dir, config = resumed_config(sgcrl_mini, out, preset, options)
+            run_dir, config = resumed_config(out, preset, options)
         else:
-            config = sgcrl_mini.make_config(preset or "default", **options)
+            config = make_config(preset or "default", **options)
             check_budget(config)
             label = f"seed{config.seed}" if seed_list is None else f"seeds{launch.seeds_label(seed_list)}"
             run_dir = out if out is not None else default_run_dir(task, preset or "default", config.explore, label)
@@ -260,6 +257,9 @@ def train(
     except (ValueError, FileExistsError) as error:
         fail(str(error))
 
+    launch.single_threaded_xla()  # before JAX starts: the input is checked without it, so errors answer at once
+    import sgcrl_mini
+
     if seed_list is None and not (run_dir / "group.json").exists():
         summary = execute(sgcrl_mini, config, run_dir, resume)
         summaries = [summary]
@@ -271,14 +271,14 @@ def train(
         raise typer.Exit(130)
 
 
-def resumed_group(sgcrl_mini, out: Path, preset: Optional[str], options: dict):
+def resumed_group(out: Path, preset: Optional[str], options: dict):
     """The plan and shared config of the group in ``out``, with a new step budget if ``--steps`` was given."""
     import rundir
 
     if preset is not None:
         raise ValueError("--preset cannot be combined with --resume: the run keeps its saved config")
     plan = rundir.read_json(out / "group.json")
-    saved = sgcrl_mini.Config.from_json(plan["config"])
+    saved = Config.from_json(plan["config"])
     config = kept_config(saved, {name: value for name, value in options.items() if name != "seed"})
     check_budget(config, max(steps_done(out / f"seed{seed}") for seed in plan["seeds"]))
     if config != saved:
@@ -502,7 +502,7 @@ def execute(sgcrl_mini, config, run_dir: Path, resume: bool) -> dict:
     return summary
 
 
-def resumed_config(sgcrl_mini, out: Optional[Path], preset: Optional[str], options: dict):
+def resumed_config(out: Optional[Path], preset: Optional[str], options: dict):
     """The run directory ``out`` and its saved config, as :func:`kept_config` keeps it."""
     if out is None:
         raise ValueError("--resume needs --out DIR, the run directory to continue")
@@ -511,7 +511,7 @@ def resumed_config(sgcrl_mini, out: Optional[Path], preset: Optional[str], optio
     if not (out / "config.json").exists() or not (out / "checkpoint.npz").exists():
         raise ValueError(f"no checkpoint to resume in {out} (expected config.json and checkpoint.npz)")
     try:
-        saved = sgcrl_mini.Config.from_json(json.loads((out / "config.json").read_text()))
+        saved = Config.from_json(json.loads((out / "config.json").read_text()))
     except (ValueError, TypeError) as error:
         raise ValueError(f"{out / 'config.json'} is damaged ({error})") from None
     config = kept_config(saved, options)
@@ -610,9 +610,6 @@ def ablate(
 
     workers = check_parallel(jobs, backend)
     seed_list = parse_seed_list(seeds)
-    launch.single_threaded_xla()
-    import sgcrl_mini
-
     varied = {axis: [value] for axis, value in (("critic", critic), ("explore", explore),
                                                  ("actor_goals", actor_goals), ("entropy", entropy)) if value}
     if algo:
@@ -633,7 +630,7 @@ def ablate(
     if resume and force:
         fail("--resume and --force exclude each other")
     try:
-        base = sgcrl_mini.make_config(preset, task=task, **overrides)
+        base = make_config(preset, task=task, **overrides)
         check_budget(base)
         variants = analysis.ablation_variants(base, varied)
         # Every worker busy: the variants' groups together fill the workers.
@@ -643,6 +640,8 @@ def ablate(
         groups = launch.plan_groups(seed_list, size)
     except ValueError as error:
         fail(str(error))
+    launch.single_threaded_xla()
+    import sgcrl_mini
     name = "-".join([axis for axis in varied if axis != "task"] + [task]) + (f"-against-{against}" if against else "")
     out = out if out is not None else Path("ablations") / name
     plan = json.loads(json.dumps({"task": task, "preset": preset, "seeds": seed_list, "groups": groups,

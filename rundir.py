@@ -1,6 +1,7 @@
 """The run directory on disk: atomic JSON, npz checkpoints, the logs and their truncation on resume.
 
-This module knows files, not the algorithm: it never imports ``sgcrl_mini``. A run directory holds
+This module knows files, not the algorithm: it never imports ``sgcrl_mini``, and JAX only to read and write a
+checkpoint, so that the command line checks its input without starting JAX. A run directory holds
 ``config.json``, ``metrics.jsonl``, ``episodes.csv``, ``trajectories.jsonl``, ``checkpoint.npz`` (with a readable
 ``checkpoint.json``) and ``summary.json``. A group of seeds trained together writes one ordinary run directory
 per seed, ``DIR/seedN``, next to ``DIR/group.json``, which names the seeds.
@@ -17,8 +18,6 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "trajectories.jsonl", "checkpoint.npz",
@@ -48,12 +47,17 @@ def read_json(path: Path) -> Any:
 
 def pytree_to_arrays(tree: Any) -> dict[str, np.ndarray]:
     """Flatten a pytree to ``{path string: array}``, the npz layout of a checkpoint."""
+    import jax
+
     leaves, _ = jax.tree_util.tree_flatten_with_path(tree)
     return {jax.tree_util.keystr(path): np.asarray(leaf) for path, leaf in leaves}
 
 
 def arrays_to_pytree(arrays: dict[str, np.ndarray], template: Any) -> Any:
     """Inverse of ``pytree_to_arrays`` against a template of the same structure; checks names and shapes."""
+    import jax
+    import jax.numpy as jnp
+
     leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
     restored = []
     for path, leaf in leaves:

@@ -55,10 +55,12 @@ def test_train_help_documents_every_config_field_with_its_values_from_config():
     assert "--entropy off|adaptive|fixed" in text and "--explore single|multi" in text
 
 
-def test_help_and_the_task_table_answer_without_importing_jax():
+def test_help_the_task_table_and_bad_input_answer_without_importing_jax():
+    calls = [["train", "--help"], ["tasks"], ["train", "spiral", "--steps", "5000"],
+             ["ablate", "--explore", "multi", "--batch-size", "1"], ["train", "--out", "nowhere", "--resume"]]
     code = ("import sys, cli\n"
-            "try:\n    cli.app(['train', '--help'])\nexcept SystemExit:\n    pass\n"
-            "try:\n    cli.app(['tasks'])\nexcept SystemExit:\n    pass\n"
+            f"for args in {calls!r}:\n"
+            "    try:\n        cli.app(args)\n    except SystemExit:\n        pass\n"
             "print('jax imported' if 'jax' in sys.modules else 'no jax')")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                             env={"COLUMNS": "200", "PATH": "", "PYTHONPATH": str(ROOT), **JAX_CACHE})
