@@ -633,23 +633,25 @@ def ablate(
         base = make_config(preset, task=task, **overrides)
         check_budget(base)
         variants = analysis.ablation_variants(base, varied)
-        # Every worker busy: the variants' groups together fill the workers.
-        size = group_size or launch.default_group_size(len(seed_list) * len(variants), workers)
-        if not all(isinstance(tasks.get_task(config.task), tasks.MazeTask) for config in variants.values()):
-            size = 1
-        groups = launch.plan_groups(seed_list, size)
     except ValueError as error:
         fail(str(error))
-    launch.single_threaded_xla()
-    import sgcrl_mini
     name = "-".join([axis for axis in varied if axis != "task"] + [task]) + (f"-against-{against}" if against else "")
     out = out if out is not None else Path("ablations") / name
+    if out.exists() and any(out.iterdir()) and not (force or resume):
+        fail(f"ablation directory {out} already exists; pass --resume to continue it, --force to overwrite "
+             "it, or --out to choose another")
+
+    launch.single_threaded_xla()  # before JAX starts: the input is checked without it, so errors answer at once
+    import sgcrl_mini
+
+    # Every worker busy: the variants' groups together fill the workers.
+    size = group_size or launch.default_group_size(len(seed_list) * len(variants), workers)
+    if not all(isinstance(tasks.get_task(config.task), tasks.MazeTask) for config in variants.values()):
+        size = 1
+    groups = launch.plan_groups(seed_list, size)
     plan = json.loads(json.dumps({"task": task, "preset": preset, "seeds": seed_list, "groups": groups,
                                   "varied": varied, "variants": {v: c.to_json() for v, c in variants.items()}}))
     if out.exists() and any(out.iterdir()):
-        if not (force or resume):
-            fail(f"ablation directory {out} already exists; pass --resume to continue it, --force to overwrite "
-                 "it, or --out to choose another")
         if resume and json.loads((out / "ablation.json").read_text()) != plan:
             fail(f"--resume: the ablation in {out} compared other variants, seeds or budgets")
         if force:

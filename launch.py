@@ -64,7 +64,9 @@ def seeds_label(seeds: list[int]) -> str:
 def default_group_size(num_seeds: int, workers: int) -> int:
     """Seeds per group: all of them on an accelerator, which wants the widest batch; on a CPU enough to give
     every worker a group, at most 5, since one core's update throughput grows only 1.4x at two seeds and
-    1.7x at ten (BENCHMARKS.md, section 9) and smaller groups keep every core busy."""
+    1.7x at ten (BENCHMARKS.md, section 9) and smaller groups keep every core busy. Starts JAX's backend, so
+    asks for single-threaded XLA first."""
+    single_threaded_xla()
     import jax
 
     if jax.default_backend() != "cpu":

@@ -55,9 +55,13 @@ def test_train_help_documents_every_config_field_with_its_values_from_config():
     assert "--entropy off|adaptive|fixed" in text and "--explore single|multi" in text
 
 
-def test_help_the_task_table_and_bad_input_answer_without_importing_jax():
+def test_help_the_task_table_and_bad_input_answer_without_importing_jax(tmp_path):
+    taken = tmp_path / "taken"
+    taken.mkdir()
+    (taken / "ablation.json").write_text("{}")
     calls = [["train", "--help"], ["tasks"], ["train", "spiral", "--steps", "5000"],
-             ["ablate", "--explore", "multi", "--batch-size", "1"], ["train", "--out", "nowhere", "--resume"]]
+             ["ablate", "--explore", "multi", "--batch-size", "1"], ["train", "--out", "nowhere", "--resume"],
+             ["ablate", "--explore", "multi", "--out", str(taken)]]
     code = ("import sys, cli\n"
             f"for args in {calls!r}:\n"
             "    try:\n        cli.app(args)\n    except SystemExit:\n        pass\n"
