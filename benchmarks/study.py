@@ -76,6 +76,8 @@ def main(paths: list[str]) -> None:
     print(" | ".join("---" for _ in header))
     for path in map(Path, paths):
         facts = [seed_facts(d) for d in seed_dirs(path) if (d / "metrics.jsonl").exists()]
+        if not facts:
+            sys.exit(f"error: {path} holds no run with a metrics.jsonl (a group or run directory of train)")
         n = len(facts)
         solved = [f for f in facts if f["solved_at"] is not None]
         low, high = wilson_interval(len(solved), n)
