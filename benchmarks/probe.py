@@ -11,7 +11,10 @@ from the start (k = 2, 4, ..., and s* itself), over 10 episodes: success, and th
 the maze), and the critic's map of s*, f(c, tanh(mean π(c, s*)), s*) over every free-cell centre c — the cell
 it ranks first among the visited cells and among all, with their depth along the maze and their straight-line
 distance to s*: a run parked where the map peaks on a visited cell that is not the frontier is held there by
-its critic, not by its policy.
+its critic, not by its policy; (4) what carries an episode to s*, the mean or the noise: 100 episodes from
+the start commanded with s*, the pre-tanh action mean + c·std·ε for c = 0 (the greedy policy of evaluation),
+0.2, 0.5 and 1 (the policy of training), success on each: a policy whose training episodes reach s* only at
+c = 1 gets there by a noisy walk that its mean does not follow.
 """
 
 import json
@@ -60,6 +63,21 @@ def reach(policy_params, task, episodes: int = 10) -> str:
     return "  ".join(out)
 
 
+def noise_scales(policy_params, task, scales=(0.0, 0.2, 0.5, 1.0), episodes: int = 100) -> str:
+    gaussian = jax.jit(sm.policy_gaussian)
+    out = []
+    for c in scales:
+        envs, rng = task.make_envs(episodes, 0), np.random.default_rng(0)
+        states, goals = envs.reset()
+        goals32, reached = jnp.asarray(goals, jnp.float32), np.zeros(episodes, bool)
+        for _ in range(task.episode_length):
+            mean, std = (np.asarray(x) for x in gaussian(policy_params, jnp.asarray(states, jnp.float32), goals32))
+            states, now = envs.step(np.tanh(mean + c * std * rng.standard_normal(mean.shape)))
+            reached |= now
+        out.append(f"c = {c:g}: {reached.mean():.2f}")
+    return "  ".join(out)
+
+
 def frontier(arrays, task) -> str:
     from_start = tasks.maze_distances(task.walls, tuple(int(x) for x in task.start))
     free = tasks.free_cells(task.walls)
@@ -94,6 +112,7 @@ def main():
         print("  saturation:", saturation(policy, task))
         print("  reach from the start, by maze steps:", reach(policy, task))
         print("  exploration:", frontier(arrays, task))
+        print("  success on s* with the noise scaled by c (mean + c·std·ε):", noise_scales(policy, task))
 
 
 if __name__ == "__main__":
