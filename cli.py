@@ -637,7 +637,8 @@ def ablate(
         fail(str(error))
     name = "-".join([axis for axis in varied if axis != "task"] + [task]) + (f"-against-{against}" if against else "")
     out = out if out is not None else Path("ablations") / name
-    if out.exists() and any(out.iterdir()) and not (force or resume):
+    taken = out.exists() and any(out.iterdir())
+    if taken and not (force or resume):
         fail(f"ablation directory {out} already exists; pass --resume to continue it, --force to overwrite "
              "it, or --out to choose another")
 
@@ -651,7 +652,7 @@ def ablate(
     groups = launch.plan_groups(seed_list, size)
     plan = json.loads(json.dumps({"task": task, "preset": preset, "seeds": seed_list, "groups": groups,
                                   "varied": varied, "variants": {v: c.to_json() for v, c in variants.items()}}))
-    if out.exists() and any(out.iterdir()):
+    if taken:
         if resume and json.loads((out / "ablation.json").read_text()) != plan:
             fail(f"--resume: the ablation in {out} compared other variants, seeds or budgets")
         if force:
