@@ -44,20 +44,27 @@ def saturation(policy_params, task) -> str:
             f"median tanh'(mean) {np.median(slope):.1e}; median std {np.median(std):.1e}")
 
 
+def rollout(task, goal, act, episodes: int):
+    """Episodes from the task's start commanded with ``goal``, actions ``act(states, goals)``: who reached it, and
+    the final states."""
+    envs = task.make_envs(episodes, 0)
+    states, _ = envs.reset()
+    envs.goals = np.tile(goal, (episodes, 1))
+    reached = np.zeros(episodes, bool)
+    for _ in range(task.episode_length):
+        states, now = envs.step(np.asarray(act(states, envs.goals)))
+        reached |= now
+    return reached, states
+
+
 def reach(policy_params, task, episodes: int = 10) -> str:
     from_start = tasks.maze_distances(task.walls, tuple(int(x) for x in task.start))
     by_depth = {int(from_start[tuple(c)]): tuple(c) for c in tasks.free_cells(task.walls)}
     targets = [(f"{d}", np.array(by_depth[d]) + 0.5) for d in DEPTHS if d in by_depth]
     targets.append(("s*", task.single_goal))
-    envs = task.make_envs(episodes, 0)
     out = []
     for name, goal in targets:
-        states, _ = envs.reset()
-        envs.goals = np.tile(goal, (episodes, 1))
-        reached = np.zeros(episodes, bool)
-        for _ in range(task.episode_length):
-            states, now = envs.step(np.asarray(sm.policy_greedy(policy_params, states, envs.goals)))
-            reached |= now
+        reached, states = rollout(task, goal, lambda s, g: sm.policy_greedy(policy_params, s, g), episodes)
         end = np.median([from_start[tuple(c)] for c in tasks.cell_of(states, task.walls.shape)])
         out.append(f"{name}: {reached.mean():.1f} (ends at {end:.0f})")
     return "  ".join(out)
@@ -67,13 +74,14 @@ def noise_scales(policy_params, task, scales=(0.0, 0.2, 0.5, 1.0), episodes: int
     gaussian = jax.jit(sm.policy_gaussian)
     out = []
     for c in scales:
-        envs, rng = task.make_envs(episodes, 0), np.random.default_rng(0)
-        states, goals = envs.reset()
-        goals32, reached = jnp.asarray(goals, jnp.float32), np.zeros(episodes, bool)
-        for _ in range(task.episode_length):
-            mean, std = (np.asarray(x) for x in gaussian(policy_params, jnp.asarray(states, jnp.float32), goals32))
-            states, now = envs.step(np.tanh(mean + c * std * rng.standard_normal(mean.shape)))
-            reached |= now
+        rng = np.random.default_rng(0)
+
+        def act(states, goals):
+            mean, std = (np.asarray(x) for x in gaussian(policy_params, jnp.asarray(states, jnp.float32),
+                                                         jnp.asarray(goals, jnp.float32)))
+            return np.tanh(mean + c * std * rng.standard_normal(mean.shape))
+
+        reached, _ = rollout(task, task.single_goal, act, episodes)
         out.append(f"c = {c:g}: {reached.mean():.2f}")
     return "  ".join(out)
 
