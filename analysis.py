@@ -17,18 +17,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 import tasks
+from config import CHOICES
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-# The axes an ablation can vary, each with its SGCRL value first (SPEC §4-§6; paper figs. monolithic,
-# envs, ablations, baselines).
+# The axes an ablation can vary, each with the values a run can take (config.CHOICES; SPEC §4-§6; paper figs.
+# monolithic, envs, ablations, baselines).
 AXES: dict[str, tuple[str, ...]] = {
-    "critic": ("inner", "monolithic"),
-    "explore": ("single", "multi"),
-    "actor_goals": ("mixed", "single"),
-    "entropy": ("off", "adaptive"),
-    "algo": ("sgcrl", "sac", "sac-her"),
+    **{axis: CHOICES[axis] for axis in ("critic", "explore", "actor_goals", "entropy", "algo")},
     # Not an ablation of the algorithm: the same settings on another task (ablate --against), such as the
     # impossible goal against its reachable control. Its first value is the ablation's --task.
     "task": tuple(tasks.TASKS),
@@ -254,7 +251,8 @@ def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float
 
 
 def default_gl_backend() -> str:
-    """MuJoCo's offscreen backend: EGL where a GPU driver provides it, else OSMesa (Debian: libosmesa6)."""
+    """MuJoCo's offscreen backend when ``MUJOCO_GL`` is unset: OSMesa where its library is installed (Debian:
+    libosmesa6), else EGL (a GPU driver's)."""
     import ctypes.util
 
     return "osmesa" if ctypes.util.find_library("OSMesa") else "egl"

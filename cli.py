@@ -213,7 +213,7 @@ def train(
     jobs: Optional[int] = typer.Option(None, min=1, help="Worker processes for the groups. [number of cores]"),
     backend: str = typer.Option("local", metavar="local|ray",
                                 help="Where groups run: 'local' processes or 'ray' tasks."),
-    out: Optional[Path] = typer.Option(None, help="Run directory. [runs/TASK-PRESET-seedN]"),
+    out: Optional[Path] = typer.Option(None, help="Run directory. [runs/TASK-PRESET[-multi]-seedN]"),
     force: bool = typer.Option(False, "--force", help="Overwrite the run directory if it exists."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint "
                                                         "(--steps may raise its budget)."),
@@ -581,7 +581,7 @@ def ablate(
     actor_goals: Optional[str] = typer.Option(None, metavar="single", help="Compare mixed actor goals with these."),
     entropy: Optional[str] = typer.Option(None, metavar="|".join(ENTROPY_MODES),
                                           help="Compare the preset's entropy setting with this one."),
-    grid: Optional[str] = typer.Option(None, help="Comma-separated axes to cross with both their values, e.g. "
+    grid: Optional[str] = typer.Option(None, help="Comma-separated axes to cross with all their values, e.g. "
                                                   "explore,actor-goals (the paper's 2x2 grid)."),
     task: str = typer.Option("spiral", help=f"Task: {', '.join(tasks.TASKS)}."),
     against: Optional[str] = typer.Option(None, metavar="TASK", help="Compare --task with this task under the "

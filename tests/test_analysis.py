@@ -41,6 +41,13 @@ def test_critic_ablation_runs_both_critics_at_batch_32_with_the_same_update_rati
     assert {c.updates_per_env_step for c in variants.values()} == {base.updates_per_env_step}
 
 
+def test_entropy_ablation_takes_every_reading_of_the_entropy_setting():
+    base = sm.make_config("default")
+    for value in ("off", "fixed"):
+        variants = analysis.ablation_variants(base, {"entropy": [value]})
+        assert [c.entropy for c in variants.values()] == ["adaptive", value]
+
+
 def test_against_runs_the_same_settings_on_the_other_task():
     base = sm.make_config("default", task="impossible", batch_size=64)
     variants = analysis.ablation_variants(base, {"task": ["impossible-control"]})
