@@ -10,7 +10,10 @@ evaluation is >= 0.9 too ("stays solved"), the median env steps to the first eva
 successful training episode (seeds that never got there count as slowest; the median is '-' where fewer than
 half got there), the median first-success episode, and the median cells visited at 1M, 2M, 4M env steps and
 at the end, and how many seeds' last 1,000 training episodes (the stochastic policy) reached s* at all, with the
-largest such success rate. Env steps, not wall time, compare settings: the seeds of a group share one wall clock.
+largest such success rate. Per seed (on stderr, one JSON line each), also the success of the last 1,000 episodes
+on their own commanded goals (differs from s* under --explore multi), where the last evaluation ended (cells
+along the maze from s*), and the last policy std and α. Env steps, not wall time, compare settings: the seeds of
+a group share one wall clock.
 """
 
 import csv
@@ -42,6 +45,7 @@ def seed_facts(run_dir: Path) -> dict:
         episodes = list(csv.DictReader(f))
     first = next((e for e in episodes if e["single_goal_success"] == "1"), None)
     late = [e["single_goal_success"] == "1" for e in episodes[-LATE_EPISODES:]]
+    late_own = [e["success"] == "1" for e in episodes[-LATE_EPISODES:]]  # the commanded goal: s* unless multi
     solved = next((r for r in rows if r["eval/success"] >= 0.9), None)
 
     def cells_at(env_steps: int):
@@ -58,7 +62,10 @@ def seed_facts(run_dir: Path) -> dict:
             "cells": {m: cells_at(m * 1_000_000) for m in (1, 2, 4)} | {"end": rows[-1]["train/cells_visited"]},
             "closest": rows[-1]["train/closest_goal_distance_cells"],
             # How often the stochastic policy of training reaches s* now, beside the greedy one of evaluation.
-            "late_training_success": sum(late) / max(len(late), 1)}
+            "late_training_success": sum(late) / max(len(late), 1),
+            "late_own_goal_success": sum(late_own) / max(len(late_own), 1),
+            "last_eval_distance_cells": rows[-1]["eval/final_goal_distance_cells"],
+            "policy_std": rows[-1]["train/policy_std"], "alpha": rows[-1]["train/alpha"]}
 
 
 def median_or_dash(values: list, count: int) -> str:
