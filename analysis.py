@@ -81,20 +81,40 @@ def read_run(run_dir: Path) -> dict:
     return {"summary": summary, "rows": rows}
 
 
+# A seed is "solved" once an evaluation of its greedy policy on s* reaches this success (RESULTS.md).
+SOLVED = 0.9
+# The critic's accuracy of a run: the mean of its last LATE_ROWS logged rows (each the mean over its updates).
+LATE_ROWS = 10
+
+
+def late_critic_accuracy(rows: list[dict]) -> float | None:
+    """The categorical accuracy of the critic on its own replay batches late in the run (chance 1/B); None for a
+    learner without a contrastive critic (SAC)."""
+    values = series(rows[-LATE_ROWS:], "train/categorical_accuracy")
+    values = values[~np.isnan(values)]
+    return float(values.mean()) if len(values) else None
+
+
 def summarize(runs_by_variant: dict[str, list[dict]]) -> dict:
-    """Per variant: final eval success, first-success episode (over the seeds that succeeded, and how many never
-    did), cells visited and the closest approach to s*, each as mean and standard error over seeds."""
+    """Per variant: the seeds solved (an evaluation with success >= SOLVED) with their 95 % Wilson interval;
+    final and best eval success, first-success episode (over the seeds that succeeded, and how many never did),
+    cells visited, the closest approach to s* and the critic's late categorical accuracy, each as mean and
+    standard error over seeds."""
     results = {}
     for name, runs in runs_by_variant.items():
         summaries = [run["summary"] for run in runs]
         firsts = [s["first_success_episode"] for s in summaries if s["first_success_episode"] is not None]
         closest = [s["closest_goal_distance_cells"] for s in summaries if s["closest_goal_distance_cells"] is not None]
-        entry = {"seeds": [s["seed"] for s in summaries], "never_succeeded": len(summaries) - len(firsts)}
+        accuracies = [a for a in (late_critic_accuracy(run["rows"]) for run in runs) if a is not None]
+        solved = sum(s["best_eval_success"] >= SOLVED for s in summaries)
+        entry = {"seeds": [s["seed"] for s in summaries], "never_succeeded": len(summaries) - len(firsts),
+                 "solved": solved, "solved_interval": wilson_interval(solved, len(summaries))}
         for key, values in (("final_eval_success", [s["final_eval_success"] for s in summaries]),
                             ("best_eval_success", [s["best_eval_success"] for s in summaries]),
                             ("first_success_episode", firsts),
                             ("cells_visited", [s["cells_visited"] for s in summaries]),
-                            ("closest_goal_distance_cells", closest)):
+                            ("closest_goal_distance_cells", closest),
+                            ("critic_accuracy", accuracies)):
             entry[key], entry[f"{key}_se"] = mean_se(values)
         results[name] = entry
     return results
@@ -116,14 +136,15 @@ def curves(runs: list[dict], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 
 def plot_comparison(runs_by_variant: dict[str, list[dict]], path: Path, title: str = "") -> Figure:
-    """Eval success, cells visited and closest approach to s* against env steps; mean ± s.e. bands. Written to
-    ``path`` as PNG; returns the Figure."""
+    """Eval success, cells visited, closest approach to s* and the critic's categorical accuracy (none drawn for
+    SAC) against env steps; mean ± s.e. bands. Written to ``path`` as PNG; returns the Figure."""
     from matplotlib.figure import Figure
 
     keys = (("eval/success", "eval success on s*"), ("train/cells_visited", "cells visited (cumulative)"),
-            ("train/closest_goal_distance_cells", "closest approach to s* (cells)"))
-    fig = Figure(figsize=(15, 4), layout="tight")
-    axes = fig.subplots(1, 3)
+            ("train/closest_goal_distance_cells", "closest approach to s* (cells)"),
+            ("train/categorical_accuracy", "critic accuracy on its replay"))
+    fig = Figure(figsize=(20, 4), layout="tight")
+    axes = fig.subplots(1, len(keys))
     for name, runs in runs_by_variant.items():
         for ax, (key, label) in zip(axes, keys):
             steps, mean, se = curves(runs, key)

@@ -708,15 +708,21 @@ def ablate(
 
 
 def print_results(results: dict, title: str) -> None:
+    import analysis
+
     table = Table(title=title)
-    for column in ("variant", "final eval success", "first success episode", "never succeeded",
-                   "cells visited", "closest to s* (cells)"):
+    for column in ("variant", f"solved (eval ≥ {analysis.SOLVED}; 95 % interval)", "final eval success",
+                   "first success episode", "never succeeded", "cells visited", "closest to s* (cells)",
+                   "critic accuracy"):
         table.add_column(column)
     for variant, r in results.items():
-        table.add_row(variant, pm(r["final_eval_success"], r["final_eval_success_se"]),
+        low, high = r["solved_interval"]
+        table.add_row(variant, f"{r['solved']}/{len(r['seeds'])} ({low:.2f}-{high:.2f})",
+                      pm(r["final_eval_success"], r["final_eval_success_se"]),
                       pm(r["first_success_episode"], r["first_success_episode_se"], 0),
                       f"{r['never_succeeded']}/{len(r['seeds'])}", pm(r["cells_visited"], r["cells_visited_se"], 1),
-                      pm(r["closest_goal_distance_cells"], r["closest_goal_distance_cells_se"], 1))
+                      pm(r["closest_goal_distance_cells"], r["closest_goal_distance_cells_se"], 1),
+                      pm(r["critic_accuracy"], r["critic_accuracy_se"]))
     console.print(table)
 
 

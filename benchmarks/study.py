@@ -12,7 +12,8 @@ half got there), the median first-success episode, and the median cells visited 
 at the end, and how many seeds' last 1,000 training episodes (the stochastic policy) reached s* at all, with the
 largest such success rate. Per seed (on stderr, one JSON line each), also the success of the last 1,000 episodes
 on their own commanded goals (differs from s* under --explore multi), where the last evaluation ended (cells
-along the maze from s*), and the last policy std and α. Env steps, not wall time, compare settings: the seeds of
+along the maze from s*), the last policy std and α, and the critic's categorical accuracy on its own replay
+batches (the mean of the last 10 logged rows; chance 1/B). Env steps, not wall time, compare settings: the seeds of
 a group share one wall clock.
 """
 
@@ -30,6 +31,7 @@ from analysis import wilson_interval  # noqa: E402
 # the start (a 4M-step budget's worth) visit 27 cells, 10,000 visit 25 and the 112 of the warm-up 19.
 EXPLORED_CELLS = 28
 LATE_EPISODES = 1000
+LATE_ROWS = 10
 
 
 def seed_dirs(path: Path) -> list[Path]:
@@ -65,7 +67,9 @@ def seed_facts(run_dir: Path) -> dict:
             "late_training_success": sum(late) / max(len(late), 1),
             "late_own_goal_success": sum(late_own) / max(len(late_own), 1),
             "last_eval_distance_cells": rows[-1]["eval/final_goal_distance_cells"],
-            "policy_std": rows[-1]["train/policy_std"], "alpha": rows[-1]["train/alpha"]}
+            "policy_std": rows[-1]["train/policy_std"], "alpha": rows[-1]["train/alpha"],
+            # The critic on its own replay (chance 1/B): the mean over the last LATE_ROWS logged rows.
+            "late_categorical_accuracy": statistics.mean(r["train/categorical_accuracy"] for r in rows[-LATE_ROWS:])}
 
 
 def median_or_dash(values: list, count: int) -> str:

@@ -77,6 +77,23 @@ def test_mean_and_standard_error():
     assert analysis.mean_se([]) == (None, None)
 
 
+def test_summary_counts_the_solved_seeds_with_their_interval_and_reads_the_critics_late_accuracy():
+    def run(seed, best, accuracies):
+        rows = [{"env_steps": 100 * (i + 1), "train/categorical_accuracy": a} for i, a in enumerate(accuracies)]
+        summary = {"seed": seed, "best_eval_success": best, "final_eval_success": best / 2,
+                   "first_success_episode": None, "cells_visited": 20, "closest_goal_distance_cells": 30}
+        return {"summary": summary, "rows": rows}
+
+    # Seed 0 solved (0.9 counts), seed 1 not (0.89); the accuracy is the mean of the last 10 rows only.
+    runs = [run(0, 0.9, [0.0] * 5 + [0.5] * 10), run(1, 0.89, [0.0] * 5 + [0.3] * 10), run(2, 0.0, [0.1] * 3)]
+    entry = analysis.summarize({"sgcrl": runs})["sgcrl"]
+    assert entry["solved"] == 1 and entry["solved_interval"] == analysis.wilson_interval(1, 3)
+    assert entry["critic_accuracy"] == pytest.approx(0.3) and entry["critic_accuracy_se"] > 0
+    # SAC logs no categorical accuracy: none, not 0.
+    sac = [{"summary": runs[0]["summary"], "rows": [{"env_steps": 100, "train/reward": 0.0}]}]
+    assert analysis.summarize({"sac": sac})["sac"]["critic_accuracy"] is None
+
+
 def test_a_curve_has_a_gap_where_the_seeds_logged_no_value_not_a_zero():
     # The closest approach to an unreachable s* (the impossible goal) is logged as null: no distance, not 0.
     runs = [{"rows": [{"env_steps": 100, "d": None}, {"env_steps": 200, "d": 3.0}]},
@@ -106,6 +123,8 @@ def test_ablate_runs_end_to_end_and_plot_reads_it(tmp_path):
         assert config["batch_size"] == 16 and config["algo"] == variant.removeprefix("algo=")
     assert (out / "comparison.png").read_bytes()[:8] == PNG_MAGIC
     assert "final eval success" in result.stdout and "algo=sac-her" in result.stdout
+    assert "solved" in result.stdout and "critic accuracy" in result.stdout
+    assert results["algo=sgcrl"]["critic_accuracy"] > 0 and results["algo=sac"]["critic_accuracy"] is None
 
     again = cli(*args, "--resume")
     assert again.returncode == 0 and "6 run(s) finished already" in again.stdout
