@@ -186,10 +186,10 @@ assert abs(stuck["cells_visited"] - control["cells_visited"]) < 2 * max(stuck["c
                                                                         control["cells_visited_se"])
 
 # %% [markdown]
-# The ablations of the paper's fig. `ablations` and fig. `monolithic`, at 2M env steps on ten seeds (RESULTS.md
-# has the commands; half an hour to an hour each on two cores). The grid's three cells: single-goal collection
-# with the mixed actor loss (SGCRL), with a single-goal actor loss, and range-of-difficulties collection (CRL).
-# Then the two critics fitted to the *same* random-walk episodes and scored on held-out ones
+# Three cells of the paper's fig. `ablations` grid, ten seeds × 2M env steps each (RESULTS.md has the commands;
+# half an hour to an hour each on two cores): single-goal collection with the mixed actor loss (SGCRL), with a
+# single-goal actor loss, and range-of-difficulties collection (CRL). Then, for fig. `monolithic`, the two
+# critics fitted for 20k updates to the *same* random-walk episodes and scored on held-out ones
 # (`benchmarks/critic_accuracy.py`), which the training runs cannot do: each critic there sees its own agent's data.
 
 # %%
@@ -198,7 +198,7 @@ display(Image(filename=saved / "spiral-grid-2m.png"))
 critics = json.loads((saved / "critic-accuracy.json").read_text())["results"]
 held_out = {name: np.asarray(rows)[:, -1, :2].mean(0) for name, rows in critics.items()}  # (accuracy, loss)
 for name, (accuracy, loss) in held_out.items():
-    print(f"  {name:18s} held-out accuracy {accuracy:.3f} (chance {1 / 32:.3f}), loss {loss:.3f}")
+    print(f"  {name:18s} after 20k updates: held-out accuracy {accuracy:.3f} (chance {1 / 32:.3f}), loss {loss:.3f}")
 
 # %%
 sgcrl_2m, single_actor, crl = grid.values()
@@ -209,7 +209,7 @@ assert sgcrl_2m["solved"] == 0 and single_actor["solved"] == 1 and crl["solved"]
 assert crl["cells_visited"] == 55 and crl["cells_visited_se"] == 0
 assert crl["critic_accuracy"] > 3 * max(sgcrl_2m["critic_accuracy"], single_actor["critic_accuracy"])
 # On the same data the monolithic critic ranks the true future first more often, the inner product has the lower
-# loss: the monolithic critic is no worse a classifier.
+# loss: on random-walk data the monolithic critic ranks futures at least as well.
 for data in ("maze", "warmup"):
     assert held_out[f"{data}/monolithic"][0] > held_out[f"{data}/inner"][0]
     assert held_out[f"{data}/monolithic"][1] > held_out[f"{data}/inner"][1]
