@@ -1,6 +1,6 @@
 """The emergence study's table: how reliably a setting solves the spiral, read off group directories.
 
-    python benchmarks/study.py DIR [DIR ...]
+    python benchmarks/study.py DIR [DIR ...] [--at ENV_STEPS]
 
 Each DIR is a group directory (``sgcrl-mini train spiral --seeds 0-9 --out DIR``) or a run directory. For each:
 the env steps reached (the fewest over its seeds), the seeds that explored (visited at least 28 cells, more
@@ -14,7 +14,8 @@ largest such success rate. Per seed (on stderr, one JSON line each), also the su
 on their own commanded goals (differs from s* under --explore multi), where the last evaluation ended (cells
 along the maze from s*), the last policy std and α, and the critic's categorical accuracy on its own replay
 batches (the mean of the last 10 logged rows; chance 1/B). Env steps, not wall time, compare settings: the seeds of
-a group share one wall clock.
+a group share one wall clock. ``--at ENV_STEPS`` reads every run as if it had stopped there (its logged rows and
+episodes up to that many env steps), so that a longer run can be set beside a shorter one at the same budget.
 """
 
 import csv
@@ -41,10 +42,11 @@ def seed_dirs(path: Path) -> list[Path]:
     return [path]
 
 
-def seed_facts(run_dir: Path) -> dict:
+def seed_facts(run_dir: Path, at: float = float("inf")) -> dict:
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    rows = [r for r in rows if r["env_steps"] <= at]
     with open(run_dir / "episodes.csv", newline="") as f:
-        episodes = list(csv.DictReader(f))
+        episodes = [e for e in csv.DictReader(f) if int(e["env_steps"]) <= at]
     first = next((e for e in episodes if e["single_goal_success"] == "1"), None)
     late = [e["single_goal_success"] == "1" for e in episodes[-LATE_EPISODES:]]
     late_own = [e["success"] == "1" for e in episodes[-LATE_EPISODES:]]  # the commanded goal: s* unless multi
@@ -79,14 +81,14 @@ def median_or_dash(values: list, count: int) -> str:
     return f"{statistics.median(sorted(values) + [float('inf')] * (count - len(values))):,.0f}"
 
 
-def main(paths: list[str]) -> None:
+def main(paths: list[str], at: float = float("inf")) -> None:
     header = ("setting", "env steps", "explored", "solved", "95% interval", "stays solved",
               "median env steps to eval>=0.9", "median first-success episode", "median cells 1M/2M/4M/end",
               f"training success, last {LATE_EPISODES:,} episodes (seeds > 0; max)")
     print(" | ".join(header))
     print(" | ".join("---" for _ in header))
     for path in map(Path, paths):
-        facts = [seed_facts(d) for d in seed_dirs(path) if (d / "metrics.jsonl").exists()]
+        facts = [seed_facts(d, at) for d in seed_dirs(path) if (d / "metrics.jsonl").exists()]
         if not facts:
             sys.exit(f"error: {path} holds no run with a metrics.jsonl (a group or run directory of train)")
         n = len(facts)
@@ -106,7 +108,7 @@ def main(paths: list[str]) -> None:
     for path in map(Path, paths):
         for d in seed_dirs(path):
             if (d / "metrics.jsonl").exists():
-                print(path.name, json.dumps(seed_facts(d)), file=sys.stderr)
+                print(path.name, json.dumps(seed_facts(d, at)), file=sys.stderr)
 
 
 def chance(counts=(112, 10_000, 40_000)) -> None:
@@ -128,4 +130,13 @@ def chance(counts=(112, 10_000, 40_000)) -> None:
 if __name__ == "__main__":
     if len(sys.argv) < 2:
         sys.exit(__doc__)
-    chance() if sys.argv[1:] == ["--chance"] else main(sys.argv[1:])
+    if sys.argv[1:] == ["--chance"]:
+        chance()
+    else:
+        args = sys.argv[1:]
+        at = float("inf")
+        if "--at" in args:
+            i = args.index("--at")
+            at = int(args[i + 1])
+            del args[i:i + 2]
+        main(args, at)
