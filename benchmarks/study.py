@@ -25,14 +25,13 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
-from analysis import wilson_interval  # noqa: E402
+from analysis import SOLVED, late_critic_accuracy, wilson_interval  # noqa: E402
 
 
 # A seed "explored" when it visited more of the spiral than chance does: 40,000 uniformly random episodes from
 # the start (a 4M-step budget's worth) visit 27 cells, 10,000 visit 25 and the 112 of the warm-up 19.
 EXPLORED_CELLS = 28
 LATE_EPISODES = 1000
-LATE_ROWS = 10
 
 
 def seed_dirs(path: Path) -> list[Path]:
@@ -50,7 +49,7 @@ def seed_facts(run_dir: Path, at: float = float("inf")) -> dict:
     first = next((e for e in episodes if e["single_goal_success"] == "1"), None)
     late = [e["single_goal_success"] == "1" for e in episodes[-LATE_EPISODES:]]
     late_own = [e["success"] == "1" for e in episodes[-LATE_EPISODES:]]  # the commanded goal: s* unless multi
-    solved = next((r for r in rows if r["eval/success"] >= 0.9), None)
+    solved = next((r for r in rows if r["eval/success"] >= SOLVED), None)
 
     def cells_at(env_steps: int):
         row = next((r for r in rows if r["env_steps"] >= env_steps), None)
@@ -60,7 +59,7 @@ def seed_facts(run_dir: Path, at: float = float("inf")) -> dict:
             "env_steps": rows[-1]["env_steps"],
             "explored": rows[-1]["train/cells_visited"] >= EXPLORED_CELLS,
             "solved_at": None if solved is None else solved["env_steps"],
-            "stays_solved": rows[-1]["eval/success"] >= 0.9,
+            "stays_solved": rows[-1]["eval/success"] >= SOLVED,
             "first_success_episode": None if first is None else int(first["episode"]),
             "first_success_env_steps": None if first is None else int(first["env_steps"]),
             "cells": {m: cells_at(m * 1_000_000) for m in (1, 2, 4)} | {"end": rows[-1]["train/cells_visited"]},
@@ -70,8 +69,7 @@ def seed_facts(run_dir: Path, at: float = float("inf")) -> dict:
             "late_own_goal_success": sum(late_own) / max(len(late_own), 1),
             "last_eval_distance_cells": rows[-1]["eval/final_goal_distance_cells"],
             "policy_std": rows[-1]["train/policy_std"], "alpha": rows[-1]["train/alpha"],
-            # The critic on its own replay (chance 1/B): the mean over the last LATE_ROWS logged rows.
-            "late_categorical_accuracy": statistics.mean(r["train/categorical_accuracy"] for r in rows[-LATE_ROWS:])}
+            "late_categorical_accuracy": late_critic_accuracy(rows)}  # on its own replay, chance 1/B
 
 
 def median_or_dash(values: list, count: int) -> str:
