@@ -137,12 +137,17 @@ def curves(runs: list[dict], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 def plot_comparison(runs_by_variant: dict[str, list[dict]], path: Path, title: str = "") -> Figure:
     """Eval success, cells visited, closest approach to s* and the critic's categorical accuracy (none drawn for
-    SAC) against env steps; mean ± s.e. bands. Written to ``path`` as PNG; returns the Figure."""
+    SAC) against env steps; mean ± s.e. bands. Written to ``path`` as PNG; returns the Figure. The closest approach
+    is in maze cells; where no run has one (a Sawyer task, or only the unreachable goal) it is the eval episodes'
+    closest approach in state space, ‖s − s*‖."""
     from matplotlib.figure import Figure
 
+    in_cells = any(row.get("train/closest_goal_distance_cells") is not None
+                   for runs in runs_by_variant.values() for run in runs for row in run["rows"])
+    distance = (("train/closest_goal_distance_cells", "closest approach to s* (cells)") if in_cells
+                else ("eval/min_distance", "eval's closest approach ‖s − s*‖"))
     keys = (("eval/success", "eval success on s*"), ("train/cells_visited", "cells visited (cumulative)"),
-            ("train/closest_goal_distance_cells", "closest approach to s* (cells)"),
-            ("train/categorical_accuracy", "critic accuracy on its replay"))
+            distance, ("train/categorical_accuracy", "critic accuracy on its replay"))
     fig = Figure(figsize=(20, 4), layout="tight")
     axes = fig.subplots(1, len(keys))
     for name, runs in runs_by_variant.items():

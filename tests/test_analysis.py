@@ -94,6 +94,20 @@ def test_summary_counts_the_solved_seeds_with_their_interval_and_reads_the_criti
     assert analysis.summarize({"sac": sac})["sac"]["critic_accuracy"] is None
 
 
+def test_comparison_shows_the_state_space_approach_where_no_run_has_a_maze_distance(tmp_path):
+    def run(distances, cells=None):
+        return {"rows": [{"env_steps": 100 * (i + 1), "eval/success": 0.0, "eval/min_distance": d,
+                          "train/closest_goal_distance_cells": cells} for i, d in enumerate(distances)]}
+
+    sawyer = {"a": [run([0.5, 0.3]), run([0.3, 0.1])]}
+    panel = analysis.plot_comparison(sawyer, tmp_path / "s.png").axes[2]
+    assert "‖s − s*‖" in panel.get_ylabel()
+    assert panel.lines[0].get_ydata().tolist() == pytest.approx([0.4, 0.2])
+    maze = {"a": [run([0.5, 0.3], cells=7.0)], "b": [run([0.5, 0.3])]}  # a reachable goal beside an unreachable one
+    panel = analysis.plot_comparison(maze, tmp_path / "m.png").axes[2]
+    assert "cells" in panel.get_ylabel() and panel.lines[0].get_ydata().tolist() == [7.0, 7.0]
+
+
 def test_a_curve_has_a_gap_where_the_seeds_logged_no_value_not_a_zero():
     # The closest approach to an unreachable s* (the impossible goal) is logged as null: no distance, not 0.
     runs = [{"rows": [{"env_steps": 100, "d": None}, {"env_steps": 200, "d": 3.0}]},
