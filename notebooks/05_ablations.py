@@ -188,13 +188,16 @@ assert abs(stuck["cells_visited"] - control["cells_visited"]) < 2 * max(stuck["c
 # %% [markdown]
 # Three cells of the paper's fig. `ablations` grid, ten seeds × 2M env steps each (RESULTS.md has the commands;
 # half an hour to an hour each on two cores): single-goal collection with the mixed actor loss (SGCRL), with a
-# single-goal actor loss, and range-of-difficulties collection (CRL). Then, for fig. `monolithic`, the two
-# critics fitted for 20k updates to the *same* random-walk episodes and scored on held-out ones
-# (`benchmarks/critic_accuracy.py`), which the training runs cannot do: each critic there sees its own agent's data.
+# single-goal actor loss, and range-of-difficulties collection (CRL). Then, for fig. `monolithic`, ten seeds of
+# each critic at 2M env steps, and the two critics fitted for 20k updates to the *same* random-walk episodes and
+# scored on held-out ones (`benchmarks/critic_accuracy.py`), which the training runs cannot do: each critic there
+# sees its own agent's data.
 
 # %%
 grid = table("spiral-grid-2m")
 display(Image(filename=saved / "spiral-grid-2m.png"))
+runs_by_critic = table("spiral-critic-2m")
+display(Image(filename=saved / "spiral-critic-2m.png"))
 critics = json.loads((saved / "critic-accuracy.json").read_text())["results"]
 held_out = {name: np.asarray(rows)[:, -1, :2].mean(0) for name, rows in critics.items()}  # (accuracy, loss)
 for name, (accuracy, loss) in held_out.items():
@@ -208,6 +211,12 @@ assert sgcrl_2m["solved"] == 0 and single_actor["solved"] == 1 and crl["solved"]
 # are the easiest to tell apart; the accuracy a run logs follows its data, not only its critic.
 assert crl["cells_visited"] == 55 and crl["cells_visited_se"] == 0
 assert crl["critic_accuracy"] > 3 * max(sgcrl_2m["critic_accuracy"], single_actor["critic_accuracy"])
+# Both critics solve no seed by 2M; the monolithic one reached s* in training first (one seed, episode 4,364) and
+# its accuracy on its own replay is the higher, twice the inner product's.
+inner, monolithic = runs_by_critic.values()
+assert inner["solved"] == monolithic["solved"] == 0
+assert monolithic["first_success_episode"] < inner["first_success_episode"]
+assert monolithic["critic_accuracy"] > 2 * inner["critic_accuracy"]
 # On the same data the monolithic critic ranks the true future first more often, the inner product has the lower
 # loss: on random-walk data the monolithic critic ranks futures at least as well.
 for data in ("maze", "warmup"):
