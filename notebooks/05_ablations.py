@@ -186,9 +186,9 @@ assert abs(stuck["cells_visited"] - control["cells_visited"]) < 2 * max(stuck["c
                                                                         control["cells_visited_se"])
 
 # %% [markdown]
-# Three cells of the paper's fig. `ablations` grid, ten seeds × 2M env steps each (RESULTS.md has the commands;
-# half an hour to an hour each on two cores): single-goal collection with the mixed actor loss (SGCRL), with a
-# single-goal actor loss, and range-of-difficulties collection (CRL). Then, for fig. `monolithic`, ten seeds of
+# The paper's fig. `ablations` grid, ten seeds × 2M env steps each cell (RESULTS.md has the commands; half an
+# hour to an hour each on two cores): single-goal collection with the mixed actor loss (SGCRL), with a
+# single-goal actor loss, and range-of-difficulties collection (CRL) with each of the two. Then, for fig. `monolithic`, ten seeds of
 # each critic at 2M env steps, and the two critics fitted for 20k updates to the *same* random-walk episodes and
 # scored on held-out ones (`benchmarks/critic_accuracy.py`), which the training runs cannot do: each critic there
 # sees its own agent's data.
@@ -204,13 +204,14 @@ for name, (accuracy, loss) in held_out.items():
     print(f"  {name:18s} after 20k updates: held-out accuracy {accuracy:.3f} (chance {1 / 32:.3f}), loss {loss:.3f}")
 
 # %%
-sgcrl_2m, single_actor, crl = grid.values()
+sgcrl_2m, single_actor, crl, crl_single_actor = grid.values()
 # Nothing separates at 2M: at most one seed of ten solved in any cell (the single-goal actor loss's seed 0).
-assert sgcrl_2m["solved"] == 0 and single_actor["solved"] == 1 and crl["solved"] == 0
+assert sgcrl_2m["solved"] == 0 and single_actor["solved"] == 1 and crl["solved"] == crl_single_actor["solved"] == 0
 # Random starts: range-of-difficulties collection visits all 55 cells in every seed, and its critic's batches
 # are the easiest to tell apart; the accuracy a run logs follows its data, not only its critic.
-assert crl["cells_visited"] == 55 and crl["cells_visited_se"] == 0
-assert crl["critic_accuracy"] > 3 * max(sgcrl_2m["critic_accuracy"], single_actor["critic_accuracy"])
+for multi in (crl, crl_single_actor):
+    assert multi["cells_visited"] == 55 and multi["cells_visited_se"] == 0
+    assert multi["critic_accuracy"] > 3 * max(sgcrl_2m["critic_accuracy"], single_actor["critic_accuracy"])
 # Both critics solve no seed by 2M; the monolithic one reached s* in training first (one seed, episode 4,364) and
 # its accuracy on its own replay is the higher, twice the inner product's.
 inner, monolithic = runs_by_critic.values()
