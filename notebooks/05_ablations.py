@@ -188,10 +188,10 @@ assert abs(stuck["cells_visited"] - control["cells_visited"]) < 2 * max(stuck["c
 # %% [markdown]
 # The paper's fig. `ablations` grid, ten seeds × 2M env steps each cell (RESULTS.md has the commands; half an
 # hour to an hour each on two cores): single-goal collection with the mixed actor loss (SGCRL), with a
-# single-goal actor loss, and range-of-difficulties collection (CRL) with each of the two. Then, for fig. `monolithic`, ten seeds of
-# each critic at 2M env steps, and the two critics fitted for 20k updates to the *same* random-walk episodes and
-# scored on held-out ones (`benchmarks/critic_accuracy.py`), which the training runs cannot do: each critic there
-# sees its own agent's data.
+# single-goal actor loss, and range-of-difficulties collection (CRL) with each of the two. Then, for fig.
+# `monolithic`, ten seeds of each critic at 2M env steps, and the two critics fitted for 20k updates to the *same*
+# random-walk episodes and scored on held-out ones (`benchmarks/critic_accuracy.py`), which the training runs
+# cannot do: each critic there sees its own agent's data.
 
 # %%
 grid = table("spiral-grid-2m")
