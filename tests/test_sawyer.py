@@ -59,7 +59,8 @@ def test_goals_are_the_papers_ideal_final_states(resets):
         assert np.allclose(goals[0, 4:7], envs.envs[0]._target_pos) and not np.allclose(goals[0], goals[1])
     assert np.allclose(resets["sawyer-box"][2][:, 7:], [0.707, 0, 0, 0.707])
     peg_hole = resets["sawyer-peg"][2][:, 4:7]
-    assert np.all((-0.32 <= peg_hole[:, 0]) & (peg_hole[:, 0] <= -0.22) & (0.4 <= peg_hole[:, 1]) & (peg_hole[:, 1] <= 0.7))
+    assert np.all((-0.32 <= peg_hole[:, 0]) & (peg_hole[:, 0] <= -0.22))
+    assert np.all((0.4 <= peg_hole[:, 1]) & (peg_hole[:, 1] <= 0.7))
 
 
 def placed(task, object_offset, quat_offset=0.0):
@@ -100,6 +101,26 @@ def test_bin_block_placed_at_the_goal_succeeds_in_the_simulator():
     states = envs.observe()
     assert np.allclose(states[0, 4:7], [0.12, 0.70, 0.02], atol=1e-6)
     assert bool(BIN.success(states, envs.goals)[0])
+
+
+@pytest.mark.parametrize("task,policy", [(BIN, "SawyerBinPickingV3Policy"), (BOX, "SawyerBoxCloseV3Policy"),
+                                         (PEG, "SawyerPegInsertionSideV3Policy")], ids=["bin", "box", "peg"])
+def test_metaworlds_scripted_policy_solves_each_task_through_our_actions_states_and_success(task, policy):
+    """Each goal is reachable through the interface the agent has (its 4-D action, 150 steps, our state and the
+    released success rule), and a solved state lies near the hand-built s*: the hand and gripper never match it
+    exactly, so success sits ≈ 0.08-0.12 from s* in ‖s − s*‖."""
+    import metaworld.policies
+
+    envs = task.make_envs(10, 0)
+    scripted = getattr(metaworld.policies, policy)()
+    states, goals = envs.reset()
+    solved, closest = np.zeros(10, bool), np.full(10, np.inf)
+    for _ in range(task.episode_length):
+        states, success = envs.step(np.stack([scripted.get_action(env._get_obs()) for env in envs.envs]))
+        solved |= success
+        closest = np.minimum(closest, np.linalg.norm(states - goals, axis=1))
+    assert solved.sum() >= 7
+    assert np.all(closest[solved] < 0.13) and np.all(closest[~solved] > 0.13)
 
 
 def test_the_same_seed_gives_identical_resets_and_first_steps():
