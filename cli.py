@@ -397,6 +397,7 @@ class Display:
     cluster job), one plain line every 10 seconds."""
 
     plain_every_s = 10.0
+    speed_window_s = 600.0  # the pace behind "remaining": a long run reports a row only every minute or so
 
     def __init__(self, env_steps: int, seeds: list, task=None, done: int = 0):
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
@@ -404,7 +405,7 @@ class Display:
         self.seeds, self.rows, self.note, self.task = seeds, {}, "", task
         self.bar = Progress(TextColumn("env steps per seed"), BarColumn(), MofNCompleteColumn(),
                             TextColumn("elapsed {task.fields[elapsed]}  remaining"), TimeRemainingColumn(),
-                            console=console)
+                            console=console, speed_estimate_period=self.speed_window_s)
         self.bar_task = self.bar.add_task("train", total=env_steps, completed=done, elapsed=clock(0))
         self.last_plain = 0.0
 

@@ -45,7 +45,7 @@ def test_train_help_documents_every_config_field_with_its_values_from_config():
         if field.name in ("task", "seed"):
             continue
         flag = "--steps" if field.name == "env_steps" else "--" + field.name.replace("_", "-")
-        shown = lambda c: ",".join(map(str, v)) if isinstance(v := getattr(c, field.name), tuple) else str(v)
+        shown = lambda c: ",".join(map(str, v)) if isinstance(v := getattr(c, field.name), tuple) else str(v)  # noqa: E731
         first_words = " ".join(field.metadata["help"].split()[:3])
         values = (f"[default: {shown(default)}]" if shown(paper) == shown(default)
                   else f"[paper preset: {shown(paper)}; default preset: {shown(default)}]")
@@ -214,6 +214,20 @@ def test_a_resumed_run_s_bar_starts_at_its_steps_and_its_elapsed_time_goes_on():
     display.update([{"seed": 0, "env_steps": 21_000, "episodes": 420, "eval_success": 1.0, "cells_visited": 16,
                      "closest": 0.0, "first_success_episode": 3, "accuracy": 0.5, "wall_s": 3_725.0}])
     assert display.bar.tasks[0].completed == 21_000 and display.bar.tasks[0].fields["elapsed"] == "1:02:05"
+
+
+def test_the_time_remaining_comes_from_the_pace_of_rows_a_minute_apart():
+    import cli
+    import tasks
+
+    display = cli.Display(1_000_000, [0], tasks.get_task("sawyer-bin"))
+    now = [0.0]
+    display.bar.get_time = lambda: now[0]
+    for now[0], steps in ((0.0, 24_000), (40.0, 48_000), (80.0, 72_000)):  # 600 env steps/s
+        display.update([{"seed": 0, "env_steps": steps, "episodes": steps // 150, "eval_success": 0.0,
+                         "cells_visited": 100, "closest": None, "first_success_episode": None, "accuracy": 0.9,
+                         "wall_s": now[0]}])
+    assert "remaining 0:25:47" in display.plain_line()  # (1M - 72k) / 600 s
 
 
 def test_tensorboard_events_hold_the_rows_of_metrics_jsonl_and_force_removes_them(tmp_path):
