@@ -104,6 +104,31 @@ print(f"the block moved at most {100 * moved_by.max():.1f} cm from its start (me
 assert moved_by.max() < 0.02 and np.mean(moved_by < 0.001) > 0.5  # under 2 cm; in most episodes under 1 mm
 assert len(starts) <= len(visited) < len(starts) + EPISODES // 4
 # %% [markdown]
+# ## A scripted arm: what solving looks like in the state
+#
+# Meta-World ships a hand-written controller for each task. Stepped through the same `envs.step` as the agent
+# (its 4-D action, 150 steps, our state and success rule), it picks the block and drops it in the bin. The
+# solved state is not s\* exactly: the hand and the gripper never match the hand-built goal, so success sits at
+# $\lVert s - s^*\rVert \approx 0.08$. That is the scale of the "closest approach" that training logs: in
+# RESULTS.md ("Bin"), three seeds at the paper's update ratio ran 10,000 episodes each and their episodes came
+# no nearer than 0.17 (the random warm-up: 0.20-0.25).
+
+# %%
+from metaworld.policies import SawyerBinPickingV3Policy
+
+scripted = SawyerBinPickingV3Policy()
+script_envs = bin_task.make_envs(EPISODES, seed=0)
+states, goals = script_envs.reset()
+solved, closest = np.zeros(EPISODES, bool), np.full(EPISODES, np.inf)
+for t in range(bin_task.episode_length):
+    states, success = script_envs.step(np.stack([scripted.get_action(env._get_obs()) for env in script_envs.envs]))
+    solved |= success
+    closest = np.minimum(closest, np.linalg.norm(states - goals, axis=1))
+print(f"the scripted arm solved {solved.sum()} of {EPISODES} episodes; closest approach to s* in the solved ones "
+      f"{closest[solved].min():.3f}-{closest[solved].max():.3f}, in the others {closest[~solved].round(2)}")
+assert solved.mean() >= 0.5 and np.all(closest[solved] < 0.13)
+
+# %% [markdown]
 # ## Exercises
 # 1. Build the goal of `sawyer-box` and check that the lid's goal quaternion is upright, (0.707, 0, 0, 0.707).
 # 2. Why are the box's and the peg's "single" goals different in every episode? (README, Tasks.)
