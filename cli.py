@@ -340,16 +340,23 @@ def progress_of_dir(run_dir: Path, seed: int) -> Optional[dict]:
         return None
     return {"seed": seed, "env_steps": row["env_steps"], "episodes": row["episodes"],
             "eval_success": row.get("eval/success"), "cells_visited": row.get("train/cells_visited"),
-            "closest": row.get("train/closest_goal_distance_cells"),
+            "closest": closest_to_goal(row.get("train/closest_goal_distance_cells"), row.get("eval/min_distance")),
             "first_success_episode": row.get("train/first_success_episode"),
             "accuracy": row.get("train/categorical_accuracy"), "wall_s": row.get("wall_s")}
 
 
 def progress_of_loop(p) -> dict:
     return {"seed": p.seed, "env_steps": p.env_steps, "episodes": p.episodes, "eval_success": p.eval_success,
-            "cells_visited": p.cells_visited, "closest": p.closest_goal_distance_cells,
+            "cells_visited": p.cells_visited,
+            "closest": closest_to_goal(p.closest_goal_distance_cells, p.eval_min_distance),
             "first_success_episode": p.first_success_episode, "accuracy": p.metrics.get("categorical_accuracy"),
             "wall_s": p.wall_s, "visited": p.visited, "eval_path": p.eval_path}
+
+
+def closest_to_goal(maze_cells, eval_distance):
+    """The closest approach to s*: in maze cells (training's), or where there is no maze (a Sawyer task) the
+    last evaluation's ‖s − s*‖."""
+    return maze_cells if maze_cells is not None else eval_distance
 
 
 def clock(seconds: float) -> str:
@@ -392,7 +399,8 @@ def maze_map(task, visited, path):
 class Display:
     """The live view of one or many seeds: a bar of env steps with the run's elapsed time (across resumes) and
     the time remaining, a row per seed with the evaluation success on s*, cells visited (object cells for a
-    Sawyer task), the closest approach to s* (maze cells) and the first successful episode, and for one seed
+    Sawyer task), the closest approach to s* (maze cells; on a Sawyer task the last evaluation's ‖s − s*‖) and
+    the first successful episode, and for one seed
     on a maze a map of the cells visited and the last evaluation's path. Without a terminal (a pipe, nohup, a
     cluster job), one plain line every 10 seconds."""
 
@@ -448,7 +456,7 @@ class Display:
         sawyer = self.task is not None and not isinstance(self.task, tasks.MazeTask)
         table = Table(box=None, pad_edge=False)
         for column in ("seed", "env steps", "eval success", "object cells" if sawyer else "cells visited",
-                       "closest to s*", "first success", "critic accuracy"):
+                       "eval's closest ‖s − s*‖" if sawyer else "closest to s*", "first success", "critic accuracy"):
             table.add_column(column, justify="right")
         for seed in self.seeds:
             r = self.rows.get(seed)

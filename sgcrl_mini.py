@@ -776,6 +776,7 @@ class Progress(NamedTuple):
     eval_success: float | None
     cells_visited: int
     closest_goal_distance_cells: float | None
+    eval_min_distance: float | None  # the last evaluation's mean closest approach ‖s − s*‖
     metrics: dict
     wall_s: float
     env_steps_per_s: float
@@ -913,6 +914,7 @@ class SeedRun:
             eval_success=counters.last_eval.get("eval/success"),
             cells_visited=exploration["train/cells_visited"],
             closest_goal_distance_cells=exploration["train/closest_goal_distance_cells"],
+            eval_min_distance=counters.last_eval.get("eval/min_distance"),
             metrics=counters.last_metrics, wall_s=wall_s, env_steps_per_s=counters.env_steps / max(wall_s, 1e-9),
             updates_per_s=counters.updates / max(wall_s, 1e-9), visited=self.visited.copy(),
             eval_path=self.eval_path)

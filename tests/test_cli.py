@@ -230,6 +230,17 @@ def test_the_time_remaining_comes_from_the_pace_of_rows_a_minute_apart():
     assert "remaining 0:25:47" in display.plain_line()  # (1M - 72k) / 600 s
 
 
+def test_a_sawyer_seed_s_closest_approach_is_its_last_evaluation_s_distance_a_maze_s_is_in_cells(tmp_path):
+    import cli
+
+    row = {"env_steps": 24_000, "episodes": 160, "eval/success": 0.0, "eval/min_distance": 0.3123,
+           "train/cells_visited": 180, "train/closest_goal_distance_cells": None, "wall_s": 40.0}
+    (tmp_path / "metrics.jsonl").write_text(json.dumps(row) + "\n")
+    assert cli.progress_of_dir(tmp_path, 0)["closest"] == 0.3123
+    (tmp_path / "metrics.jsonl").write_text(json.dumps({**row, "train/closest_goal_distance_cells": 7.0}) + "\n")
+    assert cli.progress_of_dir(tmp_path, 0)["closest"] == 7.0
+
+
 def test_tensorboard_events_hold_the_rows_of_metrics_jsonl_and_force_removes_them(tmp_path):
     pytest.importorskip("tensorboard", reason="the tensorboard extra is not installed")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
