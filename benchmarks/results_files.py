@@ -2,14 +2,20 @@
 
     python benchmarks/results_files.py compare OUT_STEM LABEL=DIR [LABEL=DIR ...]
     python benchmarks/results_files.py emergence RUN_DIR OUT.json ENV_STEPS[,ENV_STEPS ...]
+    python benchmarks/results_files.py sawyer GROUP_DIR [ENV_STEPS]
 
 ``compare`` sets group directories (``sgcrl-mini train TASK --seeds ... --out DIR``) side by side as an ablation
 would: OUT_STEM.png (``analysis.plot_comparison``) and OUT_STEM.json (``analysis.summarize`` per label).
 ``emergence`` writes the compact record of one run that notebook 4 reads: its evaluations, the closest approach
 of its training episodes to s* (the least over each 160 episodes) and the greedy evaluation trajectories at the
-given env steps. The commands behind each file are in RESULTS.md.
+given env steps. ``sawyer`` prints the per-seed table of a Sawyer study that RESULTS.md quotes (read as if it
+had stopped at ENV_STEPS, if given): the first successful episode, object cells at 100k / 300k env steps and at
+the end, the evaluations' closest approach ‖s − s*‖ (first / best / last), the training episodes' closest
+approach and that of the random warm-up's episodes, the critic's late accuracy, and the last policy std and α.
+The commands behind each file are in RESULTS.md.
 """
 
+import csv
 import json
 import sys
 from pathlib import Path
@@ -61,11 +67,35 @@ def emergence(run_dir: Path, out: Path, at: list[int]) -> None:
     out.write_text(json.dumps(record, separators=(",", ":")))
 
 
+def sawyer(group: Path, at: float) -> None:
+    for run_dir in seed_dirs(group):
+        rows = [r for r in analysis.read_run(run_dir)["rows"] if r["env_steps"] <= at]
+        with open(run_dir / "episodes.csv", newline="") as f:
+            episodes = [e for e in csv.DictReader(f) if int(e["env_steps"]) <= at]
+        warmup_steps = json.loads((run_dir / "config.json").read_text())["warmup_steps"]
+        successes = [int(e["episode"]) for e in episodes if e["single_goal_success"] == "1"]
+        closest = lambda found: min(float(e["min_distance"]) for e in found)  # noqa: E731
+        cells_at = lambda steps: next(r for r in rows if r["env_steps"] >= steps or r is rows[-1])[  # noqa: E731
+            "train/cells_visited"]
+        evals = [r["eval/min_distance"] for r in rows if r.get("eval/min_distance") is not None]
+        last = rows[-1]
+        first = f"{successes[0]:,} ({len(successes)} successful in all)" if successes else "none"
+        print(f"| {run_dir.name.removeprefix('seed')} | {last['env_steps']:,} | {last['episodes']:,} | "
+              f"{last['updates']:,} | {first} | {max(r['eval/success'] or 0.0 for r in rows):.1f} | "
+              f"{cells_at(100_000):,} / {cells_at(300_000):,} / {last['train/cells_visited']:,} | "
+              f"{evals[0]:.2f} / {min(evals):.2f} / {evals[-1]:.2f} | {closest(episodes):.2f} "
+              f"({closest([e for e in episodes if int(e['env_steps']) <= warmup_steps]):.2f}) | "
+              f"{analysis.late_critic_accuracy(rows):.2f} | "
+              f"{last['train/policy_std']:.2f}, {last['train/alpha']:.2f} |")
+
+
 if __name__ == "__main__":
     command, *arguments = sys.argv[1:]
     if command == "compare":
         compare(Path(arguments[0]), arguments[1:])
     elif command == "emergence":
         emergence(Path(arguments[0]), Path(arguments[1]), [int(s) for s in arguments[2].split(",")])
+    elif command == "sawyer":
+        sawyer(Path(arguments[0]), float(arguments[1]) if len(arguments) > 1 else float("inf"))
     else:
-        sys.exit(f"unknown command {command!r}; allowed: compare, emergence")
+        sys.exit(f"unknown command {command!r}; allowed: compare, emergence, sawyer")

@@ -111,14 +111,13 @@ def test_metaworlds_scripted_policy_solves_each_task_through_our_actions_states_
     exactly, so success sits ≈ 0.08-0.12 from s* in ‖s − s*‖."""
     import metaworld.policies
 
+    import sgcrl_mini as sm
+
     envs = task.make_envs(10, 0)
     scripted = getattr(metaworld.policies, policy)()
-    states, goals = envs.reset()
-    solved, closest = np.zeros(10, bool), np.full(10, np.inf)
-    for _ in range(task.episode_length):
-        states, success = envs.step(np.stack([scripted.get_action(env._get_obs()) for env in envs.envs]))
-        solved |= success
-        closest = np.minimum(closest, np.linalg.norm(states - goals, axis=1))
+    episodes = sm.collect_episodes(envs, lambda s, g, t: np.stack([scripted.get_action(env._get_obs())
+                                                                   for env in envs.envs]), multi_goal=False)
+    solved, closest = episodes.success, episodes.min_distance
     assert solved.sum() >= 7
     assert np.all(closest[solved] < 0.13) and np.all(closest[~solved] > 0.13)
 
