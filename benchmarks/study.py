@@ -2,7 +2,8 @@
 
     python benchmarks/study.py DIR [DIR ...] [--at ENV_STEPS]
 
-Each DIR is a group directory (``sgcrl-mini train spiral --seeds 0-9 --out DIR``) or a run directory. For each:
+Each DIR is a group directory (``sgcrl-mini train spiral --seeds 0-9 --out DIR``), a variant of an ablation
+(``ablations/NAME/VARIANT``) or a run directory. For each:
 the env steps reached (the fewest over its seeds), the seeds that explored (visited at least 28 cells, more
 than uniformly random episodes of that budget do: ``python benchmarks/study.py --chance`` counts them), the
 seeds solved (an evaluation with success >= 0.9) with the 95 % Wilson interval, the seeds whose last
@@ -38,7 +39,8 @@ def seed_dirs(path: Path) -> list[Path]:
     if (path / "group.json").exists():
         plan = json.loads((path / "group.json").read_text())
         return [path / f"seed{seed}" for seed in plan["seeds"]]
-    return [path]
+    seeds = sorted(path.glob("seed*/metrics.jsonl"), key=lambda found: int(found.parent.name[len("seed"):]))
+    return [found.parent for found in seeds] or [path]  # a variant of an ablation (VARIANT/seedN), or one run
 
 
 def seed_facts(run_dir: Path, at: float = float("inf")) -> dict:
