@@ -95,7 +95,7 @@ display(Image(filename=run_dir / "plot.png"))
 # only that fixed point: every evaluation ends there or one cell short of it, in $(6, 6)$, and none succeeds.
 # Over millions of env steps some seeds let go of the corner, and then their episodes run along the whole
 # corridor within a few hundred thousand env steps; most seeds never do (README, "Status of the spiral": with
-# the default preset, 1 of 10 seeds solved the spiral within 4M env steps, 2 of 10 within 8M). The next section
+# the default preset, 1 of 10 seeds solved the spiral within 4M env steps, 3 of 10 within 8M). The next section
 # shows a seed that did.
 
 # %%
