@@ -29,10 +29,19 @@ from study import seed_dirs  # noqa: E402
 EPISODES_PER_POINT = 160
 
 
+def label_and_dir(item: str) -> tuple[str, str]:
+    """Split LABEL=DIR where either may hold '=' (a label "algo=sac (8M)", an ablation's variant directory
+    "explore=single,actor_goals=mixed"): at the first '=' whose right side is a directory."""
+    for at in (i for i, char in enumerate(item) if char == "="):
+        if Path(item[at + 1:]).is_dir():
+            return item[:at], item[at + 1:]
+    sys.exit(f"error: {item!r} names no directory; expected LABEL=DIR")
+
+
 def compare(stem: Path, labelled: list[str]) -> None:
     runs = {}
     for item in labelled:
-        label, directory = item.rsplit("=", 1)
+        label, directory = label_and_dir(item)
         runs[label] = [analysis.read_run(run_dir) for run_dir in seed_dirs(Path(directory))]
     steps = max(run["rows"][-1]["env_steps"] for found in runs.values() for run in found)
     analysis.plot_comparison(runs, stem.with_suffix(".png"), title=f"{stem.name}, up to {steps:,} env steps")
