@@ -140,6 +140,22 @@ def test_ablate_runs_end_to_end_and_plot_reads_it(tmp_path):
     assert "solved" in result.stdout and "critic accuracy" in result.stdout
     assert results["algo=sgcrl"]["critic_accuracy"] > 0 and results["algo=sac"]["critic_accuracy"] is None
 
+    # The benchmark scripts of RESULTS.md read an ablation's variant directories, whose names hold '=', as they
+    # read a group directory: every seed, in order, and a label may hold '=' too.
+    def script(name, *arguments):
+        return subprocess.run([sys.executable, str(ROOT / "benchmarks" / name), *arguments], capture_output=True,
+                              text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, cwd=tmp_path)
+
+    study = script("study.py", str(out / "algo=sgcrl"))
+    assert study.returncode == 0, study.stderr
+    assert [json.loads(line.split(" ", 1)[1])["seed"] for line in study.stderr.splitlines()] == [0, 1]
+    compared = script("results_files.py", "compare", str(tmp_path / "side-by-side"),
+                      f"algo=sgcrl (open)={out}/algo=sgcrl", f"SAC={out}/algo=sac")
+    assert compared.returncode == 0, compared.stderr
+    side_by_side = json.loads((tmp_path / "side-by-side.json").read_text())["results"]
+    assert list(side_by_side) == ["algo=sgcrl (open)", "SAC"] and side_by_side["SAC"]["seeds"] == [0, 1]
+    assert side_by_side["SAC"] == results["algo=sac"]
+
     again = cli(*args, "--resume")
     assert again.returncode == 0 and "6 run(s) finished already" in again.stdout
     refused = cli(*args)
