@@ -60,8 +60,8 @@ assert not np.isin(np.asarray(batch.commanded_goal), np.asarray(goals)).any()  #
 #
 # `sm.train` is the whole of Algorithm 1: warm-up with random actions, then rounds of collection with $s^*$
 # (one episode in each of its `num_envs` = 16 environments, so a run ends at the end of the round that
-# reaches `env_steps`) and fused updates; it evaluates the deterministic policy $\tanh(\text{mean})$ on $s^*$ about every
-# `eval_every` env steps (10,000 by default; here a twentieth of the run) and logs every training episode.
+# reaches `env_steps`) and fused updates; it evaluates the deterministic policy $\tanh(\text{mean})$ on $s^*$ about
+# every `eval_every` env steps (10,000 by default; here a twentieth of the run) and logs every training episode.
 # (`sgcrl-mini train spiral` runs the same function.)
 
 # %%
