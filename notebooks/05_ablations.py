@@ -225,26 +225,27 @@ for data in ("maze", "warmup"):
     assert held_out[f"{data}/monolithic"][1] > held_out[f"{data}/inner"][1]
 
 # %% [markdown]
-# At the default's full budget, 8M env steps, the same grid's first three cells (`sgcrl-mini ablate --grid
-# explore,actor-goals`, 53, 42 and 53 minutes on two cores on a fast day). Now the single-goal default solves
+# At the default's full budget, 8M env steps, the same grid's four cells (`sgcrl-mini ablate --grid
+# explore,actor-goals`, 53, 42, 53 and 41 minutes on two cores on a fast day). Now the single-goal default solves
 # some seeds, and both of the paper's comparisons point its way: single-goal collection with the mixed actor
 # loss solves more seeds than a single-goal actor loss (fig. `ablations`) and than range-of-difficulties
-# collection (fig. `envs`). At ten seeds neither gap is significant: 3 of 10 against 1 of 10 each.
+# collection (fig. `envs`). At ten seeds neither gap is significant: 3 of 10 against 1 of 10 each. With
+# range-of-difficulties collection a single-goal actor loss solves 3 of 10 too, none of them for long.
 
 # %%
 grid_8m = table("spiral-grid-8m")
 display(Image(filename=saved / "spiral-grid-8m.png"))
 
 # %%
-sgcrl_8m, single_actor_8m, crl_8m = grid_8m.values()
-assert sgcrl_8m["solved"] == 3 and single_actor_8m["solved"] == crl_8m["solved"] == 1
+sgcrl_8m, single_actor_8m, crl_8m, crl_single_actor_8m = grid_8m.values()
+assert sgcrl_8m["solved"] == crl_single_actor_8m["solved"] == 3 and single_actor_8m["solved"] == crl_8m["solved"] == 1
 # The exploration that gives single-goal SGCRL its solves is the seed lottery of the study notebooks: its seeds
 # that solve are the ones whose training reached s* at all.
 assert sgcrl_8m["never_succeeded"] == 10 - sgcrl_8m["solved"]
-# Range-of-difficulties collection visits every cell; its one solve (seed 0, at 7.87M) did not last.
-assert crl_8m["cells_visited"] == 55 and crl_8m["final_eval_success"] < sgcrl_8m["final_eval_success"]
+# Range-of-difficulties collection visits every cell; its solves did not last.
+assert crl_8m["cells_visited"] == crl_single_actor_8m["cells_visited"] == 55
+assert max(crl_8m["final_eval_success"], crl_single_actor_8m["final_eval_success"]) < sgcrl_8m["final_eval_success"]
 
-# %% [markdown]
 # ## Exercises
 # 1. Add `"actor_goals": ["single"]` to the ablation: the paper's 2×2 grid. Which of the four does best here?
 # 2. Run the monolithic critic (`{"critic": ["monolithic"]}`): both critics then use batch 32. Why does the
