@@ -662,6 +662,9 @@ def ablate(
     plan = json.loads(json.dumps({"task": task, "preset": preset, "seeds": seed_list, "groups": groups,
                                   "varied": varied, "variants": {v: c.to_json() for v, c in variants.items()}}))
     if taken:
+        if resume and not (out / "ablation.json").exists():
+            fail(f"--resume: {out} holds no ablation (no ablation.json); pass --force to overwrite it, or --out "
+                 "to choose another")
         if resume and json.loads((out / "ablation.json").read_text()) != plan:
             fail(f"--resume: the ablation in {out} compared other variants, seeds or budgets")
         if force:

@@ -113,6 +113,17 @@ def test_an_existing_run_directory_is_not_overwritten(tmp_path):
     assert (run_dir / "summary.json").read_text() == "precious"
 
 
+def test_ablate_resume_refuses_a_directory_that_holds_no_ablation(tmp_path):
+    out = tmp_path / "not-an-ablation"
+    out.mkdir()
+    (out / "notes.txt").write_text("precious")
+    result = sgcrl_mini("ablate", "--explore", "multi", "--out", str(out), "--resume", cwd=tmp_path)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "holds no ablation" in lines[0] and "--force" in lines[0]
+    assert [p.name for p in out.iterdir()] == ["notes.txt"]
+
+
 def test_train_writes_a_complete_run_directory_and_force_replaces_it(tmp_path):
     run_dir = tmp_path / "run"
     result = sgcrl_mini("train", "open", "--out", str(run_dir), *TINY)
