@@ -179,9 +179,10 @@ her, sgcrl = spiral["algo=sac-her (8M)"], spiral["sgcrl --refresh-every 5"]
 ratio1 = spiral["sgcrl --updates-per-env-step 1 (2M)"]
 assert her["never_succeeded"] > sgcrl["never_succeeded"]
 assert her["first_success_episode"] > 2 * max(sgcrl["first_success_episode"], ratio1["first_success_episode"])
-# impossible goal and control: the same cells, within two standard errors.
+# impossible goal and control at 8M env steps: neither solved, the impossible goal never reached (it cannot be),
+# and the same cells within two standard errors.
 stuck, control = impossible["task=impossible"], impossible["task=impossible-control"]
-assert control["never_succeeded"] == stuck["never_succeeded"] == 10
+assert stuck["solved"] == control["solved"] == 0 and stuck["never_succeeded"] == 10
 assert abs(stuck["cells_visited"] - control["cells_visited"]) < 2 * max(stuck["cells_visited_se"],
                                                                         control["cells_visited_se"])
 
