@@ -247,6 +247,7 @@ assert sgcrl_8m["never_succeeded"] == 10 - sgcrl_8m["solved"]
 assert crl_8m["cells_visited"] == crl_single_actor_8m["cells_visited"] == 55
 assert max(crl_8m["final_eval_success"], crl_single_actor_8m["final_eval_success"]) < sgcrl_8m["final_eval_success"]
 
+# %% [markdown]
 # ## Exercises
 # 1. Add `"actor_goals": ["single"]` to the ablation: the paper's 2×2 grid. Which of the four does best here?
 # 2. Run the monolithic critic (`{"critic": ["monolithic"]}`): both critics then use batch 32. Why does the
