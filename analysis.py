@@ -73,6 +73,31 @@ def mean_se(values: list[float]) -> tuple[float | None, float | None]:
     return float(array.mean()), se
 
 
+def fisher_exact(solved_a: int, n_a: int, solved_b: int, n_b: int) -> float:
+    """Two-sided p-value of Fisher's exact test that two arms solve at the same rate: the chance, with the
+    margins fixed, of a table no likelier than the one seen (3/10 against 1/10: p = 0.58; 3/10 against 0/10:
+    p = 0.21)."""
+    solved, n = solved_a + solved_b, n_a + n_b
+
+    def probability(k: int) -> float:  # hypergeometric: k of the solved seeds fall in arm a
+        return math.comb(n_a, k) * math.comb(n_b, solved - k) / math.comb(n, solved)
+
+    seen = probability(solved_a)
+    tables = range(max(0, solved - n_b), min(n_a, solved) + 1)
+    return min(1.0, sum(p for p in map(probability, tables) if p <= seen * (1 + 1e-7)))
+
+
+def permutation_test(a: list[float], b: list[float], resamples: int = 100_000, seed: int = 0) -> float:
+    """Two-sided p-value that two arms' values (cells visited, one per seed) share one distribution: how often a
+    random relabelling of the seeds separates the means at least as far as the arms do. No distribution is
+    assumed (ten seeds are too few to trust a t-test's normality); Monte Carlo, counting the seen labelling."""
+    values = np.concatenate([np.asarray(a, np.float64), np.asarray(b, np.float64)])
+    seen = abs(np.mean(a) - np.mean(b))
+    labels = np.random.default_rng(seed).permuted(np.tile(np.arange(len(values)) < len(a), (resamples, 1)), axis=1)
+    gaps = np.abs((labels @ values) / len(a) - (~labels @ values) / len(b))
+    return float((1 + np.sum(gaps >= seen - 1e-9)) / (1 + resamples))
+
+
 def read_run(run_dir: Path) -> dict:
     """A run's summary (None while it is still running) and its learning curve."""
     summary_path = run_dir / "summary.json"
@@ -99,7 +124,9 @@ def summarize(runs_by_variant: dict[str, list[dict]]) -> dict:
     """Per variant: the seeds solved (an evaluation with success >= SOLVED) with their 95 % Wilson interval;
     final and best eval success, first-success episode (over the seeds that succeeded, and how many never did),
     cells visited, the closest approach to s* and the critic's late categorical accuracy, each as mean and
-    standard error over seeds."""
+    standard error over seeds. Every variant after the first is also tested against the first (the baseline: the
+    default, or the ablation's --task): Fisher's exact test on the seeds solved, a permutation test on the cells
+    visited."""
     results = {}
     for name, runs in runs_by_variant.items():
         summaries = [run["summary"] for run in runs]
@@ -117,6 +144,13 @@ def summarize(runs_by_variant: dict[str, list[dict]]) -> dict:
                             ("critic_accuracy", accuracies)):
             entry[key], entry[f"{key}_se"] = mean_se(values)
         results[name] = entry
+    baseline, *others = results
+    cells = {name: [run["summary"]["cells_visited"] for run in runs] for name, runs in runs_by_variant.items()}
+    for name in others:
+        entry, first = results[name], results[baseline]
+        entry["against"] = baseline
+        entry["solved_p"] = fisher_exact(entry["solved"], len(entry["seeds"]), first["solved"], len(first["seeds"]))
+        entry["cells_visited_p"] = permutation_test(cells[name], cells[baseline])
     return results
 
 

@@ -722,10 +722,11 @@ def ablate(
 def print_results(results: dict, title: str) -> None:
     import analysis
 
-    table = Table(title=title)
+    table = Table(title=title, caption=f"p: each variant against {next(iter(results))}; Fisher's exact test on the "
+                                       "seeds solved, a permutation test on the cells visited")
     for column in ("variant", f"solved (eval ≥ {analysis.SOLVED}; 95 % interval)", "final eval success",
                    "first success episode", "never succeeded", "cells visited", "closest to s* (cells)",
-                   "critic accuracy"):
+                   "critic accuracy", "p (solved; cells)"):
         table.add_column(column)
     for variant, r in results.items():
         low, high = r["solved_interval"]
@@ -734,8 +735,13 @@ def print_results(results: dict, title: str) -> None:
                       pm(r["first_success_episode"], r["first_success_episode_se"], 0),
                       f"{r['never_succeeded']}/{len(r['seeds'])}", pm(r["cells_visited"], r["cells_visited_se"], 1),
                       pm(r["closest_goal_distance_cells"], r["closest_goal_distance_cells_se"], 1),
-                      pm(r["critic_accuracy"], r["critic_accuracy_se"]))
+                      pm(r["critic_accuracy"], r["critic_accuracy_se"]),
+                      f"{p_value(r['solved_p'])}; {p_value(r['cells_visited_p'])}" if "solved_p" in r else "-")
     console.print(table)
+
+
+def p_value(p: float) -> str:
+    return f"{p:.2f}" if p >= 0.01 else "< 0.01"
 
 
 def pm(mean: Optional[float], se: Optional[float], digits: int = 2) -> str:

@@ -6,7 +6,9 @@
 For ``sgcrl-mini ablate --task impossible --against impossible-control``: per variant, the reachable cells
 visited (of the maze's 47) at fractions of the budget as mean ± standard error over seeds, the seeds that
 reached the goal (a successful training episode; none can on ``impossible``), and where the greedy evaluation
-episodes of the last fifth of training end: the cells, with how many of those episodes end there. With
+episodes of the last fifth of training end: the cells, with how many of those episodes end there; then each
+variant against the first: a permutation test on the cells visited at the end, Fisher's exact test on the seeds
+that reached the goal. With
 ``--figure PATH``, the mazes with those end points, one panel per variant.
 """
 
@@ -78,6 +80,12 @@ def main(path: Path, figure_path: Path | None) -> None:
         total = sum(facts["ends"].values())
         print("  greedy evaluation episodes of the last fifth end in: " + ", ".join(
             f"{cell} {count / total:.0%}" for cell, count in facts["ends"].most_common(6)))
+    (first, a), *others = facts_by_variant.items()
+    for variant, b in others:
+        cells_p = analysis.permutation_test(b["cells"][1.0], a["cells"][1.0])
+        reached_p = analysis.fisher_exact(b["reached"], len(seeds), a["reached"], len(seeds))
+        print(f"{variant} against {first}: cells visited at the end, permutation test p = {cells_p:.2f}; "
+              f"seeds that reached the goal, Fisher's exact test p = {reached_p:.2f}")
     if figure_path is not None:
         figure(facts_by_variant, figure_path)
         print(f"wrote {figure_path}")

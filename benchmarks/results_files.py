@@ -5,7 +5,8 @@
     python benchmarks/results_files.py sawyer GROUP_DIR [ENV_STEPS]
 
 ``compare`` sets group directories (``sgcrl-mini train TASK --seeds ... --out DIR``) side by side as an ablation
-would: OUT_STEM.png (``analysis.plot_comparison``) and OUT_STEM.json (``analysis.summarize`` per label).
+would: OUT_STEM.png (``analysis.plot_comparison``), OUT_STEM.json (``analysis.summarize`` per label) and the
+table ``ablate`` prints, each label tested against the first.
 ``emergence`` writes the compact record of one run that notebook 4 reads: its evaluations, the closest approach
 of its training episodes to s* (the least over each 160 episodes) and the greedy evaluation trajectories at the
 given env steps. ``sawyer`` prints the per-seed table of a Sawyer study that RESULTS.md quotes (read as if it
@@ -24,6 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
 import analysis  # noqa: E402
+import cli  # noqa: E402
 from study import seed_dirs  # noqa: E402
 
 EPISODES_PER_POINT = 160
@@ -45,8 +47,9 @@ def compare(stem: Path, labelled: list[str]) -> None:
         runs[label] = [analysis.read_run(run_dir) for run_dir in seed_dirs(Path(directory))]
     steps = max(run["rows"][-1]["env_steps"] for found in runs.values() for run in found)
     analysis.plot_comparison(runs, stem.with_suffix(".png"), title=f"{stem.name}, up to {steps:,} env steps")
-    stem.with_suffix(".json").write_text(json.dumps({"dirs": labelled, "results": analysis.summarize(runs)},
-                                                    indent=1))
+    results = analysis.summarize(runs)
+    stem.with_suffix(".json").write_text(json.dumps({"dirs": labelled, "results": results}, indent=1))
+    cli.print_results(results, title=f"{stem.name}, {steps:,} env steps")
 
 
 def emergence(run_dir: Path, out: Path, at: list[int]) -> None:

@@ -6,17 +6,18 @@ Each DIR is a group directory (``sgcrl-mini train spiral --seeds 0-9 --out DIR``
 (``ablations/NAME/VARIANT``) or a run directory. For each:
 the env steps reached (the fewest over its seeds), the seeds that explored (visited at least 28 cells, more
 than uniformly random episodes of that budget do: ``python benchmarks/study.py --chance`` counts them), the
-seeds solved (an evaluation with success >= 0.9) with the 95 % Wilson interval, the seeds whose last
-evaluation is >= 0.9 too ("stays solved"), the median env steps to the first evaluation >= 0.9 and to the first
-successful training episode (seeds that never got there count as slowest; the median is '-' where fewer than
-half got there), the median first-success episode, and the median cells visited at 1M, 2M, 4M env steps and
-at the end, and how many seeds' last 1,000 training episodes (the stochastic policy) reached s* at all, with the
-largest such success rate. Per seed (on stderr, one JSON line each), also the success of the last 1,000 episodes
-on their own commanded goals (differs from s* under --explore multi), where the last evaluation ended (cells
-along the maze from s*), the last policy std and α, and the critic's categorical accuracy on its own replay
-batches (the mean of the last 10 logged rows; chance 1/B). Env steps, not wall time, compare settings: the seeds of
-a group share one wall clock. ``--at ENV_STEPS`` reads every run as if it had stopped there (its logged rows and
-episodes up to that many env steps), so that a longer run can be set beside a shorter one at the same budget.
+seeds solved (an evaluation with success >= 0.9) with the 95 % Wilson interval, Fisher's exact test of the
+seeds solved against the first DIR's, the seeds whose last evaluation is >= 0.9 too ("stays solved"), the median
+env steps to the first evaluation >= 0.9 and to the first successful training episode (seeds that never got there
+count as slowest; the median is '-' where fewer than half got there), the median first-success episode, and the
+median cells visited at 1M, 2M, 4M env steps and at the end, and how many seeds' last 1,000 training episodes (the
+stochastic policy) reached s* at all, with the largest such success rate. Per seed (on stderr, one JSON line
+each), also how many evaluations had success >= 0.9, the success of the last 1,000 episodes on their own
+commanded goals (differs from s* under --explore multi), where the last evaluation ended (cells along the maze
+from s*), the last policy std and α, and the critic's categorical accuracy on its own replay batches (the mean of
+the last 10 logged rows; chance 1/B). Env steps, not wall time, compare settings: the seeds of a group share one
+wall clock. ``--at ENV_STEPS`` reads every run as if it had stopped there (its logged rows and episodes up to
+that many env steps), so that a longer run can be set beside a shorter one at the same budget.
 """
 
 import csv
@@ -26,7 +27,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
-from analysis import SOLVED, late_critic_accuracy, wilson_interval  # noqa: E402
+from analysis import SOLVED, fisher_exact, late_critic_accuracy, wilson_interval  # noqa: E402
 
 
 # A seed "explored" when it visited more of the spiral than chance does: 40,000 uniformly random episodes from
@@ -61,6 +62,7 @@ def seed_facts(run_dir: Path, at: float = float("inf")) -> dict:
             "env_steps": rows[-1]["env_steps"],
             "explored": rows[-1]["train/cells_visited"] >= EXPLORED_CELLS,
             "solved_at": None if solved is None else solved["env_steps"],
+            "evaluations_solved": sum(r["eval/success"] >= SOLVED for r in rows),
             "stays_solved": rows[-1]["eval/success"] >= SOLVED,
             "first_success_episode": None if first is None else int(first["episode"]),
             "first_success_env_steps": None if first is None else int(first["env_steps"]),
@@ -82,23 +84,26 @@ def median_or_dash(values: list, count: int) -> str:
 
 
 def main(paths: list[str], at: float = float("inf")) -> None:
-    header = ("setting", "env steps", "explored", "solved", "95% interval", "stays solved",
+    header = ("setting", "env steps", "explored", "solved", "95% interval", "p against the first", "stays solved",
               "median env steps to eval>=0.9", "median first-success episode", "median cells 1M/2M/4M/end",
               f"training success, last {LATE_EPISODES:,} episodes (seeds > 0; max)")
     print(" | ".join(header))
     print(" | ".join("---" for _ in header))
-    for path in map(Path, paths):
+    for i, path in enumerate(map(Path, paths)):
         facts = [seed_facts(d, at) for d in seed_dirs(path) if (d / "metrics.jsonl").exists()]
         if not facts:
             sys.exit(f"error: {path} holds no run with a metrics.jsonl (a group or run directory of train)")
         n = len(facts)
         solved = [f for f in facts if f["solved_at"] is not None]
         low, high = wilson_interval(len(solved), n)
+        if i == 0:
+            first = (len(solved), n)
+        p = "-" if i == 0 else f"{fisher_exact(len(solved), n, *first):.2f}"
         cells = "/".join(median_or_dash([f["cells"][k] for f in facts if f["cells"][k] is not None], n)
                          for k in (1, 2, 4, "end"))
         steps = f"{min(f['env_steps'] for f in facts) / 1e6:.2f}M"
         print(" | ".join([path.name, steps, f"{sum(f['explored'] for f in facts)}/{n}", f"{len(solved)}/{n}",
-                          f"{low:.2f}-{high:.2f}",
+                          f"{low:.2f}-{high:.2f}", p,
                           f"{sum(f['stays_solved'] for f in facts)}/{n}",
                           median_or_dash([f["solved_at"] for f in solved], n),
                           median_or_dash([f["first_success_episode"] for f in facts

@@ -94,6 +94,41 @@ def test_summary_counts_the_solved_seeds_with_their_interval_and_reads_the_criti
     assert analysis.summarize({"sac": sac})["sac"]["critic_accuracy"] is None
 
 
+def test_fishers_exact_test_matches_its_hypergeometric_tables():
+    # Two-sided, summing the tables no likelier than the one seen (the reference values of scipy.stats.fisher_exact).
+    assert analysis.fisher_exact(3, 10, 1, 10) == pytest.approx(0.5820433)
+    assert analysis.fisher_exact(3, 10, 0, 10) == pytest.approx(0.2105263)
+    assert analysis.fisher_exact(9, 10, 3, 10) == pytest.approx(0.0197666)
+    assert analysis.fisher_exact(0, 10, 0, 10) == 1.0
+    assert analysis.fisher_exact(1, 10, 3, 10) == analysis.fisher_exact(3, 10, 1, 10)
+
+
+def test_the_permutation_test_separates_shifted_arms_and_not_equal_ones():
+    a = [float(x) for x in range(10)]
+    # The arms apart: only the seen split (and its mirror) of C(20, 10) = 184,756 separates them as far.
+    assert analysis.permutation_test(a, [x + 100 for x in a], resamples=20_000) < 0.001
+    # The same values: every relabelling is as far apart as they are.
+    assert analysis.permutation_test(a, a, resamples=2_000) == 1.0
+    # A shift of 3 on a spread of 0-9: near the two-sided exact value (0.048 by scipy.stats.permutation_test).
+    assert analysis.permutation_test(a, [x + 3 for x in a]) == pytest.approx(0.048, abs=0.005)
+
+
+def test_summary_tests_each_variant_against_the_first():
+    def run(seed, best, cells):
+        return {"summary": {"seed": seed, "best_eval_success": best, "final_eval_success": 0.0,
+                            "first_success_episode": None, "cells_visited": cells,
+                            "closest_goal_distance_cells": 0}, "rows": [{"env_steps": 100}]}
+
+    results = analysis.summarize({"default": [run(s, 1.0 if s < 9 else 0.0, 50 + s) for s in range(10)],
+                                  "ablated": [run(s, 0.0, 20 + s) for s in range(10)],
+                                  "same": [run(s, 1.0 if s < 9 else 0.0, 50 + s) for s in range(10)]})
+    assert "solved_p" not in results["default"]
+    assert results["ablated"]["against"] == "default"
+    assert results["ablated"]["solved_p"] == analysis.fisher_exact(0, 10, 9, 10) < 0.001
+    assert results["ablated"]["cells_visited_p"] < 0.001
+    assert results["same"]["solved_p"] == pytest.approx(1.0) and results["same"]["cells_visited_p"] == 1.0
+
+
 def test_comparison_shows_the_state_space_approach_where_no_run_has_a_maze_distance(tmp_path):
     def run(distances, cells=None):
         return {"rows": [{"env_steps": 100 * (i + 1), "eval/success": 0.0, "eval/min_distance": d,
@@ -146,15 +181,19 @@ def test_ablate_runs_end_to_end_and_plot_reads_it(tmp_path):
         return subprocess.run([sys.executable, str(ROOT / "benchmarks" / name), *arguments], capture_output=True,
                               text=True, env={**os.environ, "PYTHONPATH": str(ROOT)}, cwd=tmp_path)
 
-    study = script("study.py", str(out / "algo=sgcrl"))
+    study = script("study.py", str(out / "algo=sgcrl"), str(out / "algo=sac"))
     assert study.returncode == 0, study.stderr
-    assert [json.loads(line.split(" ", 1)[1])["seed"] for line in study.stderr.splitlines()] == [0, 1]
+    assert [json.loads(line.split(" ", 1)[1])["seed"] for line in study.stderr.splitlines()] == [0, 1, 0, 1]
+    # Each setting after the first is tested against it: 0 of 2 solved on both sides.
+    header, _, first, second = (line.split(" | ") for line in study.stdout.splitlines())
+    column = header.index("p against the first")
+    assert (first[column], second[column]) == ("-", "1.00")
     compared = script("results_files.py", "compare", str(tmp_path / "side-by-side"),
                       f"algo=sgcrl (open)={out}/algo=sgcrl", f"SAC={out}/algo=sac")
     assert compared.returncode == 0, compared.stderr
     side_by_side = json.loads((tmp_path / "side-by-side.json").read_text())["results"]
     assert list(side_by_side) == ["algo=sgcrl (open)", "SAC"] and side_by_side["SAC"]["seeds"] == [0, 1]
-    assert side_by_side["SAC"] == results["algo=sac"]
+    assert side_by_side["SAC"] == results["algo=sac"] | {"against": "algo=sgcrl (open)"}
 
     again = cli(*args, "--resume")
     assert again.returncode == 0 and "6 run(s) finished already" in again.stdout
