@@ -12,7 +12,8 @@ env steps to the first evaluation >= 0.9 and to the first successful training ep
 count as slowest; the median is '-' where fewer than half got there), the median first-success episode, and the
 median cells visited at 1M, 2M, 4M env steps and at the end, and how many seeds' last 1,000 training episodes (the
 stochastic policy) reached s* at all, with the largest such success rate. Per seed (on stderr, one JSON line
-each), also how many evaluations had success >= 0.9, the success of the last 1,000 episodes on their own
+each), also how many evaluations had success >= 0.9 and their mean success over the last fifth of the env
+steps, the success of the last 1,000 episodes on their own
 commanded goals (differs from s* under --explore multi), where the last evaluation ended (cells along the maze
 from s*), the last policy std and α, and the critic's categorical accuracy on its own replay batches (the mean of
 the last 10 logged rows; chance 1/B). Env steps, not wall time, compare settings: the seeds of a group share one
@@ -63,6 +64,8 @@ def seed_facts(run_dir: Path, at: float = float("inf")) -> dict:
             "explored": rows[-1]["train/cells_visited"] >= EXPLORED_CELLS,
             "solved_at": None if solved is None else solved["env_steps"],
             "evaluations_solved": sum(r["eval/success"] >= SOLVED for r in rows),
+            "late_eval_success": statistics.mean(r["eval/success"] for r in rows
+                                                 if r["env_steps"] > 0.8 * rows[-1]["env_steps"]),
             "stays_solved": rows[-1]["eval/success"] >= SOLVED,
             "first_success_episode": None if first is None else int(first["episode"]),
             "first_success_env_steps": None if first is None else int(first["env_steps"]),

@@ -248,6 +248,24 @@ assert crl_8m["cells_visited"] == crl_single_actor_8m["cells_visited"] == 55
 assert max(crl_8m["final_eval_success"], crl_single_actor_8m["final_eval_success"]) < sgcrl_8m["final_eval_success"]
 
 # %% [markdown]
+# And the two critics at 8M (`sgcrl-mini ablate --critic monolithic`, 3.4 h on two cores on a fast day; its
+# inner-product arm is the grid's default cell above). The monolithic critic solves one seed of ten against the
+# inner product's three, the paper's direction (Fisher's exact test p = 0.58, which `ablate` prints beside the
+# table), while it explores as far and fits its own replay better.
+
+# %%
+critic_8m = table("spiral-critic-8m")
+display(Image(filename=saved / "spiral-critic-8m.png"))
+
+# %%
+inner_8m, monolithic_8m = critic_8m.values()
+assert inner_8m["solved"] == 3 and monolithic_8m["solved"] == 1
+assert monolithic_8m["solved_p"] > 0.5  # ten seeds cannot separate 1 of 10 from 3 of 10
+# Exploration is not where they differ: the cells visited agree, and the monolithic critic's accuracy is higher.
+assert monolithic_8m["cells_visited_p"] > 0.5 and monolithic_8m["cells_visited"] >= inner_8m["cells_visited"]
+assert monolithic_8m["critic_accuracy"] > 1.5 * inner_8m["critic_accuracy"]
+
+# %% [markdown]
 # ## Exercises
 # 1. Add `"actor_goals": ["single"]` to the ablation: the paper's 2×2 grid. Which of the four does best here?
 # 2. Run the monolithic critic (`{"critic": ["monolithic"]}`): both critics then use batch 32. Why does the
