@@ -144,10 +144,9 @@ def summarize(runs_by_variant: dict[str, list[dict]]) -> dict:
                             ("critic_accuracy", accuracies)):
             entry[key], entry[f"{key}_se"] = mean_se(values)
         results[name] = entry
-    baseline, *others = results
+    (baseline, first), *others = results.items()
     cells = {name: [run["summary"]["cells_visited"] for run in runs] for name, runs in runs_by_variant.items()}
-    for name in others:
-        entry, first = results[name], results[baseline]
+    for name, entry in others:
         entry["against"] = baseline
         entry["solved_p"] = fisher_exact(entry["solved"], len(entry["seeds"]), first["solved"], len(first["seeds"]))
         entry["cells_visited_p"] = permutation_test(cells[name], cells[baseline])

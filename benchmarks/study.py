@@ -7,18 +7,19 @@ Each DIR is a group directory (``sgcrl-mini train spiral --seeds 0-9 --out DIR``
 the env steps reached (the fewest over its seeds), the seeds that explored (visited at least 28 cells, more
 than uniformly random episodes of that budget do: ``python benchmarks/study.py --chance`` counts them), the
 seeds solved (an evaluation with success >= 0.9) with the 95 % Wilson interval, Fisher's exact test of the
-seeds solved against the first DIR's, the seeds whose last evaluation is >= 0.9 too ("stays solved"), the median
-env steps to the first evaluation >= 0.9 and to the first successful training episode (seeds that never got there
-count as slowest; the median is '-' where fewer than half got there), the median first-success episode, and the
-median cells visited at 1M, 2M, 4M env steps and at the end, and how many seeds' last 1,000 training episodes (the
+seeds solved against the first DIR's, the seeds whose last evaluation is >= 0.9 too ("stays solved"), the mean
+success of the evaluations in the last fifth of the env steps (± s.e. over seeds), the median env steps to the
+first evaluation >= 0.9 and to the first successful training episode (seeds that never got there count as
+slowest; the median is '-' where fewer than half got there), the median first-success episode, and the median
+cells visited at 1M, 2M, 4M env steps and at the end, and how many seeds' last 1,000 training episodes (the
 stochastic policy) reached s* at all, with the largest such success rate. Per seed (on stderr, one JSON line
-each), also how many evaluations had success >= 0.9 and their mean success over the last fifth of the env
-steps, the success of the last 1,000 episodes on their own
-commanded goals (differs from s* under --explore multi), where the last evaluation ended (cells along the maze
-from s*), the last policy std and α, and the critic's categorical accuracy on its own replay batches (the mean of
-the last 10 logged rows; chance 1/B). Env steps, not wall time, compare settings: the seeds of a group share one
-wall clock. ``--at ENV_STEPS`` reads every run as if it had stopped there (its logged rows and episodes up to
-that many env steps), so that a longer run can be set beside a shorter one at the same budget.
+each), also how many evaluations had success >= 0.9, how many training episodes reached s* and the last that
+did, the success of the last 1,000 episodes on their own commanded goals (differs from s* under --explore
+multi), where the last evaluation ended (cells along the maze from s*), the last policy std and α, and the
+critic's categorical accuracy on its own replay batches (the mean of the last 10 logged rows; chance 1/B). Env
+steps, not wall time, compare settings: the seeds of a group share one wall clock. ``--at ENV_STEPS`` reads
+every run as if it had stopped there (its logged rows and episodes up to that many env steps), so that a longer
+run can be set beside a shorter one at the same budget.
 """
 
 import csv
@@ -28,7 +29,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
-from analysis import SOLVED, fisher_exact, late_critic_accuracy, wilson_interval  # noqa: E402
+from analysis import SOLVED, fisher_exact, late_critic_accuracy, mean_se, wilson_interval  # noqa: E402
 
 
 # A seed "explored" when it visited more of the spiral than chance does: 40,000 uniformly random episodes from
@@ -50,7 +51,8 @@ def seed_facts(run_dir: Path, at: float = float("inf")) -> dict:
     rows = [r for r in rows if r["env_steps"] <= at]
     with open(run_dir / "episodes.csv", newline="") as f:
         episodes = [e for e in csv.DictReader(f) if int(e["env_steps"]) <= at]
-    first = next((e for e in episodes if e["single_goal_success"] == "1"), None)
+    successes = [e for e in episodes if e["single_goal_success"] == "1"]  # training episodes that reached s*
+    first = successes[0] if successes else None
     late = [e["single_goal_success"] == "1" for e in episodes[-LATE_EPISODES:]]
     late_own = [e["success"] == "1" for e in episodes[-LATE_EPISODES:]]  # the commanded goal: s* unless multi
     solved = next((r for r in rows if r["eval/success"] >= SOLVED), None)
@@ -69,6 +71,8 @@ def seed_facts(run_dir: Path, at: float = float("inf")) -> dict:
             "stays_solved": rows[-1]["eval/success"] >= SOLVED,
             "first_success_episode": None if first is None else int(first["episode"]),
             "first_success_env_steps": None if first is None else int(first["env_steps"]),
+            "successful_episodes": len(successes),
+            "last_success_episode": int(successes[-1]["episode"]) if successes else None,
             "cells": {m: cells_at(m * 1_000_000) for m in (1, 2, 4)} | {"end": rows[-1]["train/cells_visited"]},
             "closest": rows[-1]["train/closest_goal_distance_cells"],
             # How often the stochastic policy of training reaches s* now, beside the greedy one of evaluation.
@@ -88,7 +92,8 @@ def median_or_dash(values: list, count: int) -> str:
 
 def main(paths: list[str], at: float = float("inf")) -> None:
     header = ("setting", "env steps", "explored", "solved", "95% interval", "p against the first", "stays solved",
-              "median env steps to eval>=0.9", "median first-success episode", "median cells 1M/2M/4M/end",
+              "mean eval success, last fifth", "median env steps to eval>=0.9", "median first-success episode",
+              "median cells 1M/2M/4M/end",
               f"training success, last {LATE_EPISODES:,} episodes (seeds > 0; max)")
     print(" | ".join(header))
     print(" | ".join("---" for _ in header))
@@ -108,6 +113,7 @@ def main(paths: list[str], at: float = float("inf")) -> None:
         print(" | ".join([path.name, steps, f"{sum(f['explored'] for f in facts)}/{n}", f"{len(solved)}/{n}",
                           f"{low:.2f}-{high:.2f}", p,
                           f"{sum(f['stays_solved'] for f in facts)}/{n}",
+                          "{:.2f} ± {:.2f}".format(*mean_se([f["late_eval_success"] for f in facts])),
                           median_or_dash([f["solved_at"] for f in solved], n),
                           median_or_dash([f["first_success_episode"] for f in facts
                                           if f["first_success_episode"] is not None], n), cells,

@@ -129,6 +129,31 @@ def test_summary_tests_each_variant_against_the_first():
     assert results["same"]["solved_p"] == pytest.approx(1.0) and results["same"]["cells_visited_p"] == 1.0
 
 
+def test_study_reads_a_seeds_evaluations_and_successful_episodes(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import study
+
+    # Ten evaluations, 100 env steps apart; the last fifth is the last two (900, 1000).
+    success = [0.0, 0.9, 0.0, 1.0, 0.5, 0.0, 0.0, 0.95, 0.3, 0.6]
+    rows = [{"env_steps": 100 * (i + 1), "eval/success": s, "train/cells_visited": 20 + i,
+             "train/closest_goal_distance_cells": 3, "eval/final_goal_distance_cells": 5,
+             "train/policy_std": 0.5, "train/alpha": 0.1, "train/categorical_accuracy": 0.2}
+            for i, s in enumerate(success)]
+    (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(row) + "\n" for row in rows))
+    (tmp_path / "config.json").write_text(json.dumps({"seed": 7}))
+    reached = {3, 4, 12}  # training episodes that reached s*, 10 env steps each
+    (tmp_path / "episodes.csv").write_text("episode,env_steps,single_goal_success,success\n" + "".join(
+        f"{e},{10 * (e + 1)},{int(e in reached)},{int(e in reached)}\n" for e in range(20)))
+    facts = study.seed_facts(tmp_path)
+    assert facts["seed"] == 7 and facts["solved_at"] == 200 and not facts["stays_solved"]
+    assert facts["evaluations_solved"] == 3  # 0.9 counts, 0.5 and 0.6 do not
+    assert facts["late_eval_success"] == pytest.approx(0.45)
+    assert (facts["first_success_episode"], facts["last_success_episode"], facts["successful_episodes"]) == (3, 12, 3)
+    # Read as if stopped at 100 env steps: the first evaluation (0.0) and episodes 0-9 only.
+    early = study.seed_facts(tmp_path, at=100)
+    assert early["successful_episodes"] == 2 and early["last_success_episode"] == 4 and early["evaluations_solved"] == 0
+
+
 def test_comparison_shows_the_state_space_approach_where_no_run_has_a_maze_distance(tmp_path):
     def run(distances, cells=None):
         return {"rows": [{"env_steps": 100 * (i + 1), "eval/success": 0.0, "eval/min_distance": d,
