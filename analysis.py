@@ -170,9 +170,9 @@ def curves(runs: list[dict], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarr
 
 def plot_comparison(runs_by_variant: dict[str, list[dict]], path: Path, title: str = "") -> Figure:
     """Eval success, cells visited, closest approach to s* and the critic's categorical accuracy (none drawn for
-    SAC) against env steps; mean ± s.e. bands. Written to ``path`` as PNG; returns the Figure. The closest approach
-    is in maze cells; where no run has one (a Sawyer task, or only the unreachable goal) it is the eval episodes'
-    closest approach in state space, ‖s − s*‖."""
+    SAC) against env steps, and on a maze the goal similarity of visited and unvisited cells; mean ± s.e. bands.
+    Written to ``path`` as PNG; returns the Figure. The closest approach is in maze cells; where no run has one (a
+    Sawyer task, or only the unreachable goal) it is the eval episodes' closest approach in state space, ‖s − s*‖."""
     from matplotlib.figure import Figure
 
     in_cells = any(row.get("train/closest_goal_distance_cells") is not None
@@ -181,7 +181,12 @@ def plot_comparison(runs_by_variant: dict[str, list[dict]], path: Path, title: s
                 else ("eval/min_distance", "eval's closest approach ‖s − s*‖"))
     keys = (("eval/success", "eval success on s*"), ("train/cells_visited", "cells visited (cumulative)"),
             distance, ("train/categorical_accuracy", "critic accuracy on its replay"))
-    fig = Figure(figsize=(20, 4), layout="tight")
+    maps = any("similarity/visited_mean" in row for runs in runs_by_variant.values() for run in runs
+               for row in run["rows"])
+    if maps:  # the goal-similarity curves of a maze (symmetric-log: unvisited cells run to 10^3-10^5)
+        keys += (("similarity/visited_mean", "goal similarity, visited cells"),
+                 ("similarity/unvisited_mean", "goal similarity, unvisited cells"))
+    fig = Figure(figsize=(5 * len(keys), 4), layout="tight")
     axes = fig.subplots(1, len(keys))
     for name, runs in runs_by_variant.items():
         for ax, (key, label) in zip(axes, keys):
@@ -192,6 +197,8 @@ def plot_comparison(runs_by_variant: dict[str, list[dict]], path: Path, title: s
             ax.set_ylabel(label)
     axes[0].set_ylim(-0.05, 1.05)
     axes[0].legend(fontsize=8)
+    for ax in axes[4:]:
+        ax.set_yscale("symlog", linthresh=1.0)
     fig.suptitle(title)
     fig.savefig(path, dpi=100)
     return fig
@@ -243,9 +250,11 @@ def plot_run(run_dir: Path, path: Path | None = None, max_trajectories: int = 12
     steps = np.array([row["env_steps"] for row in rows])
     marker = "." if len(steps) < 30 else None
 
+    maps = read_similarity(run_dir)
     # Figure without pyplot: nothing to close, no backend switched under a notebook, displayable as it is.
-    fig = Figure(figsize=(16, 8.5), layout="constrained")
-    axes = fig.subplot_mosaic([["eval", "train", "cells"], ["distance", "critic", "trajectories"]])
+    fig = Figure(figsize=(16, 12.5 if maps else 8.5), layout="constrained")
+    top, bottom = fig.subfigures(2, 1, height_ratios=[2, 1]) if maps else (fig, None)
+    axes = top.subplot_mosaic([["eval", "train", "cells"], ["distance", "critic", "trajectories"]])
     # A Sawyer task has no maze distance (logged null), so its panel shows the closest approach in state space.
     distance = (("maze distance (cells)",
                  [("eval/final_goal_distance_cells", "final cell of eval episodes"),
@@ -289,10 +298,72 @@ def plot_run(run_dir: Path, path: Path | None = None, max_trajectories: int = 12
         ax.plot(x, y, color=colour, lw=1.5, label=f"{trajectory['env_steps']:,}")
     ax.legend(fontsize=9, title="env steps", title_fontsize=9, loc="upper left", bbox_to_anchor=(1.02, 1),
               borderaxespad=0)
+    if maps:
+        plot_similarity(bottom, task, maps, rows)
     fig.suptitle(run_title(run_dir, config), fontsize=14)
     if path is not None:
         fig.savefig(path, dpi=100)
     return fig
+
+
+def read_similarity(run_dir: Path) -> list[dict]:
+    """The rows of a run's similarity.jsonl (none for a Sawyer task, SAC, or a run that predates the file)."""
+    path = Path(run_dir) / "similarity.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+def similarity_grid(row: dict, key: str = "value") -> np.ndarray:
+    """One map of a similarity.jsonl row as a (rows, cols) float array, NaN at walls."""
+    return np.array(row[key], dtype=np.float64)
+
+
+def snapshot_rows(maps: list[dict], count: int = 4) -> list[dict]:
+    """``count`` rows spread evenly from the first evaluation to the last."""
+    return [maps[i] for i in sorted(set(np.linspace(0, len(maps) - 1, count).round().astype(int)))]
+
+
+def draw_similarity_map(ax, task: tasks.MazeTask, row: dict, norm) -> object:
+    """The goal-similarity map f(c, π(c, s*), s*) of one evaluation over the maze, on a colour scale shared by
+    the panels that use ``norm`` (dark low, bright high), each cell training had visited by then outlined."""
+    from matplotlib.patches import Rectangle
+
+    image = ax.imshow(similarity_grid(row), cmap="magma", norm=norm, origin="upper",
+                      extent=(0, task.walls.shape[1], task.walls.shape[0], 0))
+    draw_maze(ax, task)
+    for cell_row, cell_col in row["visited"]:
+        ax.add_patch(Rectangle((cell_col, cell_row), 1, 1, fill=False, edgecolor="deepskyblue", lw=1.2))
+    ax.set_title(f"goal similarity at {row['env_steps']:,} env steps", fontsize=10)
+    return image
+
+
+def similarity_norm(maps: list[dict]):
+    """One colour scale for several maps: symmetric-log, since a stalled critic's values over unvisited cells
+    run to 10^3-10^5 while visited cells stay near 0 (linear within ±1)."""
+    from matplotlib.colors import SymLogNorm
+
+    values = np.concatenate([similarity_grid(row).ravel() for row in maps])
+    values = values[np.isfinite(values)]
+    return SymLogNorm(linthresh=1.0, vmin=float(values.min()), vmax=float(values.max()))
+
+
+def plot_similarity(fig, task: tasks.MazeTask, maps: list[dict], rows: list[dict]) -> None:
+    """The lower band of a run's figure: the goal-similarity map at four points of training, and the mean over
+    visited and unvisited cells (with the unvisited maximum) against env steps."""
+    chosen = snapshot_rows(maps)
+    axes = fig.subplots(1, len(chosen) + 1)
+    norm = similarity_norm(chosen)
+    for ax, row in zip(axes, chosen):
+        image = draw_similarity_map(ax, task, row, norm)
+        ax.set(xlabel="", ylabel="")
+    fig.colorbar(image, ax=axes[:len(chosen)], shrink=0.8, label="f(c, π(c, s*), s*)")
+    ax, steps = axes[-1], np.array([row["env_steps"] for row in rows])
+    for key, label, style in (("similarity/visited_mean", "visited cells, mean", "-"),
+                              ("similarity/unvisited_mean", "unvisited cells, mean", "--"),
+                              ("similarity/unvisited_max", "unvisited cells, max", ":")):
+        ax.plot(steps, series(rows, key), linestyle=style, label=label)
+    ax.set_yscale("symlog", linthresh=1.0)
+    ax.set(title="similarity: visited vs unvisited cells", xlabel="env steps", ylabel="f(c, π(c, s*), s*)")
+    ax.legend(fontsize=8)
 
 
 # --------------------------------------------------------------------------------------------------------------

@@ -2,8 +2,8 @@
 
 This module knows files, not the algorithm: it never imports ``sgcrl_mini``, and JAX only to read and write a
 checkpoint, so that the command line checks its input without starting JAX. A run directory holds
-``config.json``, ``metrics.jsonl``, ``episodes.csv``, ``trajectories.jsonl``, ``checkpoint.npz`` (with a readable
-``checkpoint.json``) and ``summary.json``. A group of seeds trained together writes one ordinary run directory
+``config.json``, ``metrics.jsonl``, ``episodes.csv``, ``trajectories.jsonl``, on a maze ``similarity.jsonl``,
+``checkpoint.npz`` (with a readable ``checkpoint.json``) and ``summary.json``. A group of seeds trained together writes one ordinary run directory
 per seed, ``DIR/seedN``, next to ``DIR/group.json``, which names the seeds.
 """
 
@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
-RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "trajectories.jsonl", "checkpoint.npz",
-             "checkpoint.json", "summary.json", "plot.png")
+RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "trajectories.jsonl", "similarity.jsonl",
+             "checkpoint.npz", "checkpoint.json", "summary.json", "plot.png")
 EPISODE_COLUMNS = ("episode", "env_steps", "success", "single_goal_success", "min_distance",
                    "closest_goal_distance_cells")
 
@@ -137,38 +137,42 @@ def keep_first_lines(path: Path, count: int) -> None:
 
 
 class RunLogs:
-    """The three logs of a run, open for appending: ``metrics.jsonl`` and ``trajectories.jsonl`` (one row per
-    evaluation) and ``episodes.csv`` (one row per training episode).
+    """The logs of a run, open for appending: ``metrics.jsonl``, ``trajectories.jsonl`` and, with
+    ``similarity``, ``similarity.jsonl`` (one row per evaluation each), and ``episodes.csv`` (one row per
+    training episode).
 
     A new run starts them empty (``episodes.csv`` with its header) and writes ``config.json``; a resumed one
     first cuts them back to the rows its checkpoint counts, so no row is duplicated or missing."""
 
-    def __init__(self, run_dir: Path, config: dict, rows: tuple[int, int] | None = None):
+    def __init__(self, run_dir: Path, config: dict, rows: tuple[int, int] | None = None, similarity: bool = False):
         self.run_dir = run_dir = Path(run_dir)
+        per_evaluation = ["metrics.jsonl", "trajectories.jsonl"] + ["similarity.jsonl"] * similarity
         if rows is None:
             run_dir.mkdir(parents=True, exist_ok=True)
             write_json_atomic(run_dir / "config.json", config)
-            (run_dir / "metrics.jsonl").write_text("")
-            (run_dir / "trajectories.jsonl").write_text("")
+            for name in per_evaluation:
+                (run_dir / name).write_text("")
             (run_dir / "episodes.csv").write_text(",".join(EPISODE_COLUMNS) + "\n")
         else:
             metrics_rows, episode_rows = rows
-            keep_first_lines(run_dir / "metrics.jsonl", metrics_rows)
-            keep_first_lines(run_dir / "trajectories.jsonl", metrics_rows)
+            for name in per_evaluation:
+                keep_first_lines(run_dir / name, metrics_rows)
             keep_first_lines(run_dir / "episodes.csv", episode_rows + 1)
-        self.metrics = open(run_dir / "metrics.jsonl", "a")
-        self.trajectories = open(run_dir / "trajectories.jsonl", "a")
+        self.metrics, self.trajectories, *similarity_file = (open(run_dir / name, "a") for name in per_evaluation)
+        self.similarity = similarity_file[0] if similarity_file else None
         self.episodes_file = open(run_dir / "episodes.csv", "a", newline="")
         self.episodes = csv.writer(self.episodes_file)
-        self.files = (self.metrics, self.trajectories, self.episodes_file)
+        self.files = (self.metrics, self.trajectories, *similarity_file, self.episodes_file)
         self.tensorboard = TensorBoardEvents(run_dir / "tensorboard") if config.get("tensorboard") else None
 
-    def write_evaluation(self, row: dict, trajectory: np.ndarray) -> None:
+    def write_evaluation(self, row: dict, trajectory: np.ndarray, similarity: dict | None = None) -> None:
         self.metrics.write(json.dumps(row) + "\n")
         if self.tensorboard is not None:
             self.tensorboard.write(row)
         self.trajectories.write(json.dumps({"env_steps": row["env_steps"],
                                             "states": np.round(trajectory, 3).tolist()}) + "\n")
+        if self.similarity is not None and similarity is not None:
+            self.similarity.write(json.dumps(similarity) + "\n")
         for f in self.files:  # visible at once to anyone watching the run
             f.flush()
 

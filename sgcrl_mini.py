@@ -240,6 +240,23 @@ def greedy_action(params: Params, state, goal) -> jax.Array:
     return jnp.tanh(policy_gaussian(params, state, goal)[0])
 
 
+@jax.jit
+def goal_similarity(critic_params: Params, policy_params: Params, states, goal) -> tuple[jax.Array, ...]:
+    """How similar the critic finds each state to s*: f(c, π(c, s*), s*) with the greedy action, the implicit
+    reward the actor climbs (Bastankhah et al. 2026, "Demystifying the mechanisms behind emergent exploration in
+    goal-conditioned RL"), and, for the inner-product critic, the cosine of φ(c, π(c, s*)) and ψ(s*) (NaN for
+    the monolithic one). ``states`` (N, obs_dim), ``goal`` (obs_dim,) -> two (N,)."""
+    goals = jnp.broadcast_to(goal, states.shape)
+    actions = greedy_action(policy_params, states, goals)
+    value = critic_value(critic_params, states, actions, goals)
+    if "q" in critic_params:
+        return value, jnp.full_like(value, jnp.nan)
+    sa_repr = mlp(critic_params["sa_encoder"], jnp.concatenate([states, actions], axis=-1))  # (N, d)
+    g_repr = mlp(critic_params["g_encoder"], goal[None])  # (1, d)
+    cosine = (sa_repr @ g_repr[0]) / (jnp.linalg.norm(sa_repr, axis=-1) * jnp.linalg.norm(g_repr[0]))
+    return value, cosine
+
+
 # ==============================================================================================================
 # 4. The critic loss, Eq. (eq:critic-loss)
 
@@ -723,6 +740,37 @@ def evaluate(policy_params: Params, task: tasks.Task, envs: tasks.Envs, **rollou
     return eval_metrics(task, envs, episodes), episodes.observations[0]
 
 
+def similarity_summary(cells: np.ndarray, value: np.ndarray, cosine: np.ndarray, visited: np.ndarray) -> dict:
+    """The goal-similarity map of one evaluation in a few numbers (metrics.jsonl): the mean of f(c, π(c, s*), s*)
+    over the free cells training has visited and over those it has not, the largest value over unvisited cells
+    (a critic extrapolating without bound marks a stalled seed), the cell (row, col) where f peaks, and the
+    cosine's means. ``cells`` (N, 2) the free cells; ``value``, ``cosine`` (N,); ``visited`` (N,) bool."""
+    def mean(x):
+        return float(x.mean()) if len(x) and np.isfinite(x).all() else None
+
+    unvisited = ~visited
+    return {
+        "similarity/visited_mean": mean(value[visited]),
+        "similarity/unvisited_mean": mean(value[unvisited]),
+        "similarity/unvisited_max": float(value[unvisited].max()) if unvisited.any() else None,
+        "similarity/peak_cell": [int(i) for i in cells[np.argmax(value)]],
+        "similarity/cosine_visited_mean": mean(cosine[visited]),
+        "similarity/cosine_unvisited_mean": mean(cosine[unvisited]),
+    }
+
+
+def maze_grid(shape: tuple[int, int], cells: np.ndarray, values: np.ndarray) -> list[list[float | None]]:
+    """``values`` of the free ``cells`` as a (rows, cols) nested list, null at walls (and where not finite),
+    four significant digits: the layout of a row of similarity.jsonl."""
+    grid = [[None] * shape[1] for _ in range(shape[0])]
+    for (row, col), value in zip(cells, values):
+        grid[row][col] = float(f"{value:.4g}") if np.isfinite(value) else None
+    return grid
+
+
+goal_similarity_group = jax.jit(jax.vmap(goal_similarity, in_axes=(0, 0, None, None)))
+
+
 @partial(jax.jit, static_argnames=("config", "num_updates"))
 def train_steps_group(state: TrainState, buffer: EpisodeBuffer, keys: jax.Array, config: Config,
                       num_updates: int) -> tuple[TrainState, dict]:
@@ -835,10 +883,14 @@ class SeedRun:
             self.counters = Counters(**meta["counters"])
             for name, rng in self.rngs.items():
                 rng.bit_generator.state = meta["rng_states"][name]
+        # The goal-similarity map is drawn over a maze's free cells, from the contrastive critic.
+        maps = isinstance(task, tasks.MazeTask) and config.algo == "sgcrl"
+        self.map_cells = tasks.free_cells(task.walls) if maps else None  # (N, 2) row, col
         rows = (self.counters.metrics_rows, self.counters.episode_rows) if resume else None
-        self.logs = rundir.RunLogs(self.run_dir, config.to_json(), rows)
+        self.logs = rundir.RunLogs(self.run_dir, config.to_json(), rows, similarity=maps)
         self.visited = np.array(self.arrays.pop("visited"))
         self.eval_path = None
+        self.last_similarity = {}
 
     def record_round(self, batch: Episodes) -> None:
         """Count a round's episodes (the first to reach s* is the first success), mark the cells they visited
@@ -870,12 +922,23 @@ class SeedRun:
                                     f"{self.counters.env_steps}, seed {self.config.seed}); the last good "
                                     f"checkpoint is kept in {self.run_dir}")
 
-    def record_evaluation(self, episodes: Episodes, wall_s: float) -> None:
+    def record_evaluation(self, episodes: Episodes, wall_s: float, similarity: tuple | None = None) -> None:
+        """Log one evaluation: its metrics row and first trajectory, and on a maze the goal-similarity map
+        ``similarity = (value, cosine)`` over ``map_cells`` (similarity.jsonl) with its summary."""
         counters = self.counters
         counters.last_eval = eval_metrics(self.task, self.eval_envs, episodes)
         counters.best_eval_success = max(counters.best_eval_success, counters.last_eval["eval/success"])
         self.eval_path = episodes.observations[0]
-        self.logs.write_evaluation(self.metrics_row(wall_s), self.eval_path)
+        similarity_row = None
+        if similarity is not None:
+            value, cosine = (np.asarray(x, np.float64) for x in similarity)
+            cells, shape = self.map_cells, self.task.walls.shape
+            visited = self.visited[cells[:, 0] * shape[1] + cells[:, 1]]
+            self.last_similarity = similarity_summary(cells, value, cosine, visited)
+            similarity_row = {"env_steps": counters.env_steps, "value": maze_grid(shape, cells, value),
+                              "cosine": maze_grid(shape, cells, cosine) if np.isfinite(cosine).all() else None,
+                              "visited": cells[visited].tolist()}
+        self.logs.write_evaluation(self.metrics_row(wall_s), self.eval_path, similarity_row)
         counters.metrics_rows += 1
         counters.window_episodes = counters.window_successes = 0
 
@@ -894,6 +957,7 @@ class SeedRun:
             **self.exploration(),
             "train/first_success_episode": counters.first_success_episode,
             **{f"train/{k}": v for k, v in counters.last_metrics.items()},
+            **self.last_similarity,
         }
 
     def checkpoint(self, arrays: dict, timings: dict, wall_s: float) -> None:
@@ -1039,6 +1103,8 @@ def run_group(config: Config, runs: list[SeedRun], on_progress, should_stop) -> 
     stretch = config.refresh_every or runs[0].task.episode_length  # env steps per env between updates
     timings = dict(lead.timings)
     start = time.perf_counter() - lead.wall_s
+    map_states = None if runs[0].map_cells is None else jnp.asarray(runs[0].map_cells + 0.5, jnp.float32)
+    single_goal = jnp.asarray(runs[0].task.single_goal, jnp.float32)  # the cell centres above, commanded with s*
 
     def clocked(phase: str, tick: float) -> None:
         timings[phase] += time.perf_counter() - tick
@@ -1072,11 +1138,16 @@ def run_group(config: Config, runs: list[SeedRun], on_progress, should_stop) -> 
         if lead.env_steps >= lead.next_eval or finished:
             tick = time.perf_counter()
             evaluations = collect_round(eval_envs, "greedy", False, (learner.state.policy_params,))
+            maps = [None] * len(runs)
+            if map_states is not None:
+                value, cosine = jax.device_get(goal_similarity_group(
+                    learner.state.critic_params, learner.state.policy_params, map_states, single_goal))
+                maps = list(zip(value, cosine))
             clocked("evaluate", tick)
             tick = time.perf_counter()
-            for run, episodes in zip(runs, evaluations):
+            for run, episodes, similarity in zip(runs, evaluations, maps):
                 run.counters.next_eval += config.eval_every
-                run.record_evaluation(episodes, time.perf_counter() - start)
+                run.record_evaluation(episodes, time.perf_counter() - start, similarity)
             clocked("log", tick)
 
         stopping = should_stop()
