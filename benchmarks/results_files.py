@@ -3,6 +3,7 @@
     python benchmarks/results_files.py compare OUT_STEM LABEL=DIR [LABEL=DIR ...]
     python benchmarks/results_files.py emergence RUN_DIR OUT.json ENV_STEPS[,ENV_STEPS ...]
     python benchmarks/results_files.py sawyer GROUP_DIR [ENV_STEPS]
+    python benchmarks/results_files.py similarity OUT.json EVERY RUN_DIR [RUN_DIR ...]
 
 ``compare`` sets group directories (``sgcrl-mini train TASK --seeds ... --out DIR``) side by side as an ablation
 would: OUT_STEM.png (``analysis.plot_comparison``), OUT_STEM.json (``analysis.summarize`` per label) and the
@@ -13,6 +14,10 @@ given env steps. ``sawyer`` prints the per-seed table of a Sawyer study that RES
 had stopped at ENV_STEPS, if given): the first successful episode, object cells at 100k / 300k env steps and at
 the end, the evaluations' closest approach ‖s − s*‖ (first / best / last), the training episodes' closest
 approach and that of the random warm-up's episodes, the critic's late accuracy, and the last policy std and α.
+``similarity`` writes the record of some runs' goal-similarity maps that notebook 7 reads: per run, every
+evaluation's summaries (with its success, cells visited and the cell its first greedy episode ended in) and the
+maps of every EVERY-th evaluation, of the last, and of the first evaluation after the first training episode
+that reached s*.
 The commands behind each file are in RESULTS.md.
 """
 
@@ -79,6 +84,34 @@ def emergence(run_dir: Path, out: Path, at: list[int]) -> None:
     out.write_text(json.dumps(record, separators=(",", ":")))
 
 
+def similarity(out: Path, every: int, run_dirs: list[Path]) -> None:
+    record = {"what": "Goal-similarity maps f(c, pi(c, s*), s*) of some runs (similarity.jsonl rows, every "
+                      f"{every}th evaluation, the last, and the first after s* was first reached in training), "
+                      "and every evaluation's summaries.", "runs": {}}
+    for run_dir in run_dirs:
+        rows = analysis.read_run(run_dir)["rows"]
+        maps = analysis.read_similarity(run_dir)
+        walls_shape = np.array(maps[0]["value"]).shape
+        ends = [json.loads(line)["states"][-1] for line in (run_dir / "trajectories.jsonl").read_text().splitlines()]
+        with open(run_dir / "episodes.csv", newline="") as f:
+            found = next((e for e in csv.DictReader(f) if e["single_goal_success"] == "1"), None)
+        keep = set(range(0, len(maps), every)) | {len(maps) - 1}
+        if found is not None:
+            keep.add(next(i for i, row in enumerate(maps) if row["env_steps"] >= int(found["env_steps"])))
+        keys = ("eval/success", "train/cells_visited", *(k for k in rows[-1] if k.startswith("similarity/")))
+        record["runs"][run_dir.name] = {
+            "seed": json.loads((run_dir / "config.json").read_text())["seed"],
+            "first_success": None if found is None else {"episode": int(found["episode"]),
+                                                         "env_steps": int(found["env_steps"])},
+            "evaluations": {"env_steps": [row["env_steps"] for row in rows],
+                            **{key: [row.get(key) for row in rows] for key in keys},
+                            "final_cell": [[int(min(max(x, 0), n - 1)) for x, n in zip(end, walls_shape)]
+                                           for end in ends]},
+            "maps": [maps[i] for i in sorted(keep)],
+        }
+    out.write_text(json.dumps(record, separators=(",", ":")))
+
+
 def sawyer(group: Path, at: float) -> None:
     for run_dir in seed_dirs(group):
         rows = [r for r in analysis.read_run(run_dir)["rows"] if r["env_steps"] <= at]
@@ -107,7 +140,9 @@ if __name__ == "__main__":
         compare(Path(arguments[0]), arguments[1:])
     elif command == "emergence":
         emergence(Path(arguments[0]), Path(arguments[1]), [int(s) for s in arguments[2].split(",")])
+    elif command == "similarity":
+        similarity(Path(arguments[0]), int(arguments[1]), [Path(a) for a in arguments[2:]])
     elif command == "sawyer":
         sawyer(Path(arguments[0]), float(arguments[1]) if len(arguments) > 1 else float("inf"))
     else:
-        sys.exit(f"unknown command {command!r}; allowed: compare, emergence, sawyer")
+        sys.exit(f"unknown command {command!r}; allowed: compare, emergence, similarity, sawyer")
