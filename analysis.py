@@ -1,4 +1,4 @@
-"""The paper's comparisons on top of ``sgcrl_mini.train``: ablation variants across seeds, their results table
+"""The paper's comparisons on top of ``training.train``: ablation variants across seeds, their results table
 (mean ± standard error, as in every figure of the paper), and the plots.
 
 An ablation directory holds ``ablation.json`` (what was compared), one run directory per variant and seed
@@ -398,8 +398,9 @@ def evaluate_run(run_dir: Path, episodes: int, seed: int, perturb: str | None = 
     if video is not None:
         os.environ.setdefault("MUJOCO_GL", default_gl_backend())  # before mujoco is first imported
     import sgcrl_mini as sm
+    import training
 
-    config, policy_params = sm.load_policy(run_dir)
+    config, policy_params = training.load_policy(run_dir)
     task = tasks.get_task(config.task)
     if perturb is not None and not isinstance(task, tasks.SawyerTask):
         raise ValueError(f"--perturb moves a Sawyer task's object; {task.name} is a point maze")

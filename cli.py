@@ -1,4 +1,5 @@
-"""The ``sgcrl-mini`` command line: a thin layer over ``sgcrl_mini`` and ``tasks``.
+"""The ``sgcrl-mini`` command line: a thin layer over ``training``, ``analysis`` and ``tasks``; the live view is
+``display.py``.
 
 JAX is imported inside the commands that train, so ``--help`` and ``tasks`` answer at once. Every mistake on
 the command line gets one line on stderr that names the problem and the allowed values, and exit code 2.
@@ -11,19 +12,16 @@ import json
 import os
 import signal
 import sys
-import time
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Optional
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
 import tasks
 from config import CHOICES, ENTROPY_MODES, PRESETS, Config, make_config
-
-console = Console()
+from display import Display, console, progress_of_dir, progress_of_loop
 
 
 class App(typer.Typer):
@@ -258,13 +256,12 @@ def train(
         fail(str(error))
 
     launch.single_threaded_xla()  # before JAX starts: the input is checked without it, so errors answer at once
-    import sgcrl_mini
 
     if seed_list is None and not (run_dir / "group.json").exists():
-        summary = execute(sgcrl_mini, config, run_dir, resume)
+        summary = execute(config, run_dir, resume)
         summaries = [summary]
     else:
-        summaries = execute_plan(sgcrl_mini, plan, config, run_dir, workers, backend)
+        summaries = execute_plan(plan, config, run_dir, workers, backend)
     if not all(s is not None and s["finished"] for s in summaries):
         console.print(f"stopped before the end of the budget; checkpoints are saved. Resume with:\n"
                       f"  sgcrl-mini train {config.task} --out {run_dir} --resume")
@@ -286,13 +283,14 @@ def resumed_group(out: Path, preset: Optional[str], options: dict):
     return plan, config
 
 
-def execute_plan(sgcrl_mini, plan: dict, config, out: Path, workers: int, backend: str,
+def execute_plan(plan: dict, config, out: Path, workers: int, backend: str,
                  label: str = "") -> list[Optional[dict]]:
     """Train every group of ``plan`` (seeds of ``config``) under ``out/seedN``: in this process when one job is
     left and the backend is local, else on ``workers`` processes or Ray tasks. Returns the seeds' summaries
     (None for a seed that has none yet)."""
     import launch
     import rundir
+    import training
 
     dir_of = lambda seed: (out / f"seed{seed}").resolve()  # noqa: E731
     config_of = lambda seed: dataclasses.replace(config, seed=seed).to_json()  # noqa: E731
@@ -320,7 +318,7 @@ def execute_plan(sgcrl_mini, plan: dict, config, out: Path, workers: int, backen
                 launch.run_jobs(jobs, workers, backend, watch, stopping=lambda: stop["requested"])
     except ValueError as error:
         fail(str(error))
-    except sgcrl_mini.NonFiniteLoss as error:
+    except training.NonFiniteLoss as error:
         print(f"error: {error}", file=sys.stderr)
         raise typer.Exit(1)
     summaries = []
@@ -329,148 +327,6 @@ def execute_plan(sgcrl_mini, plan: dict, config, out: Path, workers: int, backen
         summaries.append(rundir.read_json(path) if path.exists() else None)
     print_group_summary(summaries, out)
     return summaries
-
-
-def progress_of_dir(run_dir: Path, seed: int) -> Optional[dict]:
-    """What the display shows of a run that another process is writing: its newest metrics row."""
-    import rundir
-
-    row = rundir.last_row(run_dir)
-    if row is None:
-        return None
-    return {"seed": seed, "env_steps": row["env_steps"], "episodes": row["episodes"],
-            "eval_success": row.get("eval/success"), "cells_visited": row.get("train/cells_visited"),
-            "closest": closest_to_goal(row.get("train/closest_goal_distance_cells"), row.get("eval/min_distance")),
-            "first_success_episode": row.get("train/first_success_episode"),
-            "accuracy": row.get("train/categorical_accuracy"), "wall_s": row.get("wall_s")}
-
-
-def progress_of_loop(p) -> dict:
-    return {"seed": p.seed, "env_steps": p.env_steps, "episodes": p.episodes, "eval_success": p.eval_success,
-            "cells_visited": p.cells_visited,
-            "closest": closest_to_goal(p.closest_goal_distance_cells, p.eval_min_distance),
-            "first_success_episode": p.first_success_episode, "accuracy": p.metrics.get("categorical_accuracy"),
-            "wall_s": p.wall_s, "visited": p.visited, "eval_path": p.eval_path}
-
-
-def closest_to_goal(maze_cells, eval_distance):
-    """The closest approach to s*: in maze cells (training's), or where there is no maze (a Sawyer task) the
-    last evaluation's ‖s − s*‖."""
-    return maze_cells if maze_cells is not None else eval_distance
-
-
-def clock(seconds: float) -> str:
-    seconds = int(seconds)
-    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
-
-
-def maze_map(task, visited, path):
-    """The maze drawn in the terminal, two characters a cell: walls grey, the cells training has visited
-    shaded blue, the cells of the last evaluation's path marked in yellow, the start S and the goal s*."""
-    import numpy as np
-    from rich.text import Text
-
-    walls = task.walls
-    flat = lambda state: tuple(tasks.cell_of(np.asarray(state), walls.shape))  # noqa: E731
-    on_path = {flat(state) for state in path} if path is not None else set()
-    goal, start = flat(task.goal), flat(task.start)
-    text = Text()
-    for row in range(walls.shape[0]):
-        for col in range(walls.shape[1]):
-            cell = (row, col)
-            shade = " on blue" if visited is not None and visited[row * walls.shape[1] + col] else ""
-            if walls[cell]:
-                text.append("  ", style="on grey35")
-            elif cell == goal:
-                text.append("s*", style="bold red" + shade)
-            elif cell == start:
-                text.append("S ", style="bold green" + shade)
-            elif cell in on_path:
-                text.append("::", style="bold yellow" + shade)
-            else:
-                text.append("  ", style=shade.strip())
-        text.append("\n")
-    text.append("blue: visited in training   ", style="dim")
-    text.append("::", style="bold yellow")
-    text.append(": last evaluation   S: start   s*: the single goal", style="dim")
-    return text
-
-
-class Display:
-    """The live view of one or many seeds: a bar of env steps with the run's elapsed time (across resumes) and
-    the time remaining, a row per seed with the evaluation success on s*, cells visited (object cells for a
-    Sawyer task), the closest approach to s* (maze cells; on a Sawyer task the last evaluation's ‖s − s*‖) and
-    the first successful episode, and for one seed
-    on a maze a map of the cells visited and the last evaluation's path. Without a terminal (a pipe, nohup, a
-    cluster job), one plain line every 10 seconds."""
-
-    plain_every_s = 10.0
-    speed_window_s = 600.0  # the pace behind "remaining": a long run reports a row only every minute or so
-
-    def __init__(self, env_steps: int, seeds: list, task=None, done: int = 0):
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-        self.seeds, self.rows, self.note, self.task = seeds, {}, "", task
-        self.bar = Progress(TextColumn("env steps per seed"), BarColumn(), MofNCompleteColumn(),
-                            TextColumn("elapsed {task.fields[elapsed]}  remaining"), TimeRemainingColumn(),
-                            console=console, speed_estimate_period=self.speed_window_s)
-        self.bar_task = self.bar.add_task("train", total=env_steps, completed=done, elapsed=clock(0))
-        self.last_plain = 0.0
-
-    def live(self):
-        import contextlib
-
-        from rich.live import Live
-
-        if not console.is_terminal:
-            return contextlib.nullcontext()
-        return Live(self, console=console, refresh_per_second=4)
-
-    def update(self, rows: list) -> None:
-        for row in rows:
-            if row is not None:
-                row = row if isinstance(row, dict) else progress_of_loop(row)
-                self.rows[row["seed"]] = row
-        if self.rows:
-            wall_s = max(r.get("wall_s") or 0.0 for r in self.rows.values())
-            self.bar.update(self.bar_task, completed=min(r["env_steps"] for r in self.rows.values()),
-                            elapsed=clock(wall_s))
-        if not console.is_terminal and time.monotonic() - self.last_plain >= self.plain_every_s:
-            self.last_plain = time.monotonic()
-            print(self.plain_line(), flush=True)
-
-    def plain_line(self) -> str:
-        parts = [f"seed {r['seed']}: {r['env_steps']:,} env steps, eval {fmt(r['eval_success'])}, "
-                 f"{r['cells_visited']} cells, closest {fmt(r['closest'])}" for r in self.rows.values()]
-        if not parts:
-            return "starting"
-        remaining = self.bar.tasks[0].time_remaining
-        when = f"elapsed {self.bar.tasks[0].fields['elapsed']}, remaining " + (
-            clock(remaining) if remaining is not None else "-")
-        return when + " | " + " | ".join(parts)
-
-    def __rich__(self):
-        from rich.console import Group
-        from rich.text import Text
-
-        sawyer = self.task is not None and not isinstance(self.task, tasks.MazeTask)
-        table = Table(box=None, pad_edge=False)
-        for column in ("seed", "env steps", "eval success", "object cells" if sawyer else "cells visited",
-                       "eval's closest ‖s − s*‖" if sawyer else "closest to s*", "first success", "critic accuracy"):
-            table.add_column(column, justify="right")
-        for seed in self.seeds:
-            r = self.rows.get(seed)
-            if r is None:
-                table.add_row(str(seed), "warm-up" if len(self.seeds) == 1 else "waiting", "-", "-", "-", "-", "-")
-                continue
-            first = r["first_success_episode"]
-            table.add_row(str(seed), f"{r['env_steps']:,}", fmt(r["eval_success"]), str(r["cells_visited"]),
-                          fmt(r["closest"]), f"{first:,}" if first is not None else "-", fmt(r["accuracy"]))
-        parts = [self.bar, table]
-        if isinstance(self.task, tasks.MazeTask) and len(self.seeds) == 1 and self.rows:
-            row = next(iter(self.rows.values()))
-            parts.append(maze_map(self.task, row.get("visited"), row.get("eval_path")))
-        return Group(*parts, Text(self.note)) if self.note else Group(*parts)
 
 
 @contextmanager
@@ -490,9 +346,11 @@ def stop_on_ctrl_c(display: Display, stop: dict):
         signal.signal(signal.SIGINT, previous)
 
 
-def execute(sgcrl_mini, config, run_dir: Path, resume: bool) -> dict:
+def execute(config, run_dir: Path, resume: bool) -> dict:
     """Run one training in this process under the live display, print its summary, and turn its failures into
     exit codes."""
+    import training
+
     verb = "resuming" if resume else "training"
     console.print(f"[bold]sgcrl-mini[/] {verb} [cyan]{config.task}[/] (seed {config.seed}) -> {run_dir}")
     display = Display(config.env_steps, [config.seed], tasks.get_task(config.task),
@@ -500,11 +358,11 @@ def execute(sgcrl_mini, config, run_dir: Path, resume: bool) -> dict:
     stop = {"requested": False}
     try:
         with stop_on_ctrl_c(display, stop), display.live():
-            summary = sgcrl_mini.train(config, run_dir, on_progress=display.update, resume=resume,
+            summary = training.train(config, run_dir, on_progress=display.update, resume=resume,
                                        should_stop=lambda: stop["requested"])
     except ValueError as error:  # a damaged checkpoint or one from another config, found before any write
         fail(str(error))
-    except sgcrl_mini.NonFiniteLoss as error:
+    except training.NonFiniteLoss as error:
         print(f"error: {error}", file=sys.stderr)
         raise typer.Exit(1)
     print_summary(summary, run_dir)
@@ -546,10 +404,6 @@ def steps_done(run_dir: Path) -> int:
         return int(json.loads(path.read_text())["counters"]["env_steps"]) if path.exists() else 0
     except (ValueError, KeyError, TypeError):
         raise ValueError(f"{path} is damaged") from None
-
-
-def fmt(value: Optional[float]) -> str:
-    return "-" if value is None else f"{value:.3g}"
 
 
 SUMMARY_KEYS = ("task", "seed", "env_steps", "episodes", "updates", "wall_s", "first_success_episode",
@@ -652,7 +506,7 @@ def ablate(
              "it, or --out to choose another")
 
     launch.single_threaded_xla()  # before JAX starts: the input is checked without it, so errors answer at once
-    import sgcrl_mini
+    import training
 
     # Every worker busy: the variants' groups together fill the workers.
     size = group_size or launch.default_group_size(len(seed_list) * len(variants), workers)
@@ -701,7 +555,7 @@ def ablate(
                                        display.update([{**progress_of_loop(p), "seed": f"{v} {p.seed}"} for p in rows]))
             else:
                 launch.run_jobs(jobs_, workers, backend, watch, stopping=lambda: stop["requested"])
-    except sgcrl_mini.NonFiniteLoss as error:
+    except training.NonFiniteLoss as error:
         print(f"error: {error}", file=sys.stderr)
         raise typer.Exit(1)
     unfinished = [f"{v}/seed{s}" for v in variants for s in seed_list

@@ -1,6 +1,6 @@
 """Many seeds: groups of seeds in one program, groups spread over worker processes, or over Ray.
 
-A *group* is a list of seeds of one config that ``sgcrl_mini.train_group`` advances together in one batched
+A *group* is a list of seeds of one config that ``training.train_group`` advances together in one batched
 program (on the point mazes; a Sawyer group is one seed, since MuJoCo envs cannot be batched). A *plan* cuts
 the seeds of each config into groups of ``group_size`` in the order given, and each group writes one ordinary
 run directory per seed. Groups then run one after another in this process (``jobs=1``), ``jobs`` at a time in
@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Callable, NamedTuple
 
 import rundir
+from config import Config
 
 # XLA's CPU backend spends more time coordinating threads than it saves on these small updates (BENCHMARKS.md,
 # "Many seeds at once"): each process computes on one thread, and more cores mean more processes.
@@ -130,7 +131,7 @@ def run_job(job: Job, on_progress=None, should_stop: Callable[[], bool] | None =
     """Train one group (in this process) and return its summaries. Without ``should_stop``, SIGINT asks the
     group to stop at the end of its round and checkpoint: how a worker process or Ray task is interrupted."""
     single_threaded_xla()
-    import sgcrl_mini
+    import training
 
     stop = {"requested": False}
     if should_stop is None:
@@ -141,8 +142,8 @@ def run_job(job: Job, on_progress=None, should_stop: Callable[[], bool] | None =
         # pool, which then kills the workers still training before they checkpoint).
         signal.signal(signal.SIGINT, request_stop)
         should_stop = lambda: stop["requested"] or (_parent_stop is not None and _parent_stop.is_set())  # noqa: E731
-    configs = [sgcrl_mini.Config.from_json(c) for c in job.configs]
-    return sgcrl_mini.train_group(configs, [Path(d) for d in job.run_dirs], on_progress, job.resume, should_stop)
+    configs = [Config.from_json(c) for c in job.configs]
+    return training.train_group(configs, [Path(d) for d in job.run_dirs], on_progress, job.resume, should_stop)
 
 
 def run_jobs(jobs: list[Job], workers: int, backend: str = "local",

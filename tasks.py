@@ -6,7 +6,7 @@ A point maze is a 2-D point in continuous cell units, ``state = (row, col)``, mo
 Every maze here is *vectorised*: one :class:`PointMaze` steps ``num_envs`` independent points at once, each
 seeded through one ``np.random.Generator`` (no global RNG). The wall-sliding substeps are one jitted JAX
 function, :func:`slide`, so that the training loop can also run a whole round of policy and maze inside one
-``lax.scan`` (``sgcrl_mini.collect_round``) with exactly the dynamics of :meth:`PointMaze.step`. The state steps
+``lax.scan`` (``training.collect_round``) with exactly the dynamics of :meth:`PointMaze.step`. The state steps
 in float64, as the release's does (SPEC §1.2): JAX computes :func:`slide` in 64 bits inside
 ``jax.enable_x64``, since a saturated action lands a state exactly on a cell boundary, where float32 rounding
 would decide a wall collision differently. The

@@ -23,6 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
 import sgcrl_mini as sm  # noqa: E402
+import training  # noqa: E402
 import tasks  # noqa: E402
 
 
@@ -127,9 +128,9 @@ def bench_env(repeats, steps=200):
         seconds = timed(lambda: sm.collect_episodes(envs, act, multi_goal=False), repeats)
         results[f"policy_collection_python_loop_{n}_envs"] = round(n * task.episode_length / seconds)
         # What `train` runs on a maze: the whole episode of policy and maze in one jitted lax.scan.
-        policies, keys_ = (sm.stack_seeds([params]),), jax.random.split(key, 1)
-        sm.collect_round([envs], "sample", False, policies, keys_)
-        seconds = timed(lambda: sm.collect_round([envs], "sample", False, policies, keys_), repeats)
+        policies, keys_ = (training.stack_seeds([params]),), jax.random.split(key, 1)
+        training.collect_round([envs], "sample", False, policies, keys_)
+        seconds = timed(lambda: training.collect_round([envs], "sample", False, policies, keys_), repeats)
         results[f"policy_collection_fused_{n}_envs"] = round(n * task.episode_length / seconds)
     return results
 
@@ -141,14 +142,14 @@ def bench_groups(repeats, sizes=(1, 2, 5, 10, 20), calls=10, critic="inner"):
     task = tasks.get_task(config.task)
     results = {}
     for size in sizes:
-        buffer = sm.stack_seeds([filled_buffer(task, config, seed=g) for g in range(size)])
-        state = sm.stack_seeds([sm.init_train_state(jax.random.key(g), config, 2, 2) for g in range(size)])
+        buffer = training.stack_seeds([filled_buffer(task, config, seed=g) for g in range(size)])
+        state = training.stack_seeds([sm.init_train_state(jax.random.key(g), config, 2, 2) for g in range(size)])
         keys = jax.random.split(jax.random.key(1), size)
 
         def run():
             s = state
             for _ in range(calls):
-                s, _ = sm.train_steps_group(s, buffer, keys, config, 50)
+                s, _ = training.train_steps_group(s, buffer, keys, config, 50)
             jax.block_until_ready(s)
 
         run()

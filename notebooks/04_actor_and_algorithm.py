@@ -37,6 +37,7 @@ from matplotlib.figure import Figure
 
 import analysis
 import sgcrl_mini as sm
+import training
 import tasks
 
 # %% [markdown]
@@ -58,7 +59,7 @@ assert not np.isin(np.asarray(batch.commanded_goal), np.asarray(goals)).any()  #
 # %% [markdown]
 # ## A short SGCRL run on the spiral
 #
-# `sm.train` is the whole of Algorithm 1: warm-up with random actions, then rounds of collection with $s^*$
+# `training.train` is the whole of Algorithm 1: warm-up with random actions, then rounds of collection with $s^*$
 # (one episode in each of its `num_envs` = 16 environments, so a run ends at the end of the round that
 # reaches `env_steps`) and fused updates; it evaluates the deterministic policy $\tanh(\text{mean})$ on $s^*$ about
 # every `eval_every` env steps (10,000 by default; here a twentieth of the run) and logs every training episode.
@@ -68,7 +69,7 @@ assert not np.isin(np.asarray(batch.commanded_goal), np.asarray(goals)).any()  #
 spiral = tasks.get_task("spiral")
 run_dir = Path(tempfile.mkdtemp()) / "spiral"
 config = sm.make_config("default", task="spiral", env_steps=STEPS, eval_every=max(STEPS // 20, 1000))
-summary = sm.train(config, run_dir)
+summary = training.train(config, run_dir)
 print(json.dumps({k: summary[k] for k in ("env_steps", "updates", "wall_s", "first_success_episode",
                                           "best_eval_success", "cells_visited", "closest_goal_distance_cells")}))
 rows = analysis.read_run(run_dir)["rows"]  # metrics.jsonl: one row per evaluation
@@ -154,12 +155,12 @@ assert evals["eval_success"][-1] >= 0.9  # the episodes led, the greedy policy f
 # %% [markdown]
 # ## The trained policy, loaded back
 #
-# `sm.load_policy(run_dir)` reads a run's config and policy parameters from its checkpoint (what
+# `training.load_policy(run_dir)` reads a run's config and policy parameters from its checkpoint (what
 # `sgcrl-mini eval RUN` does); `sm.policy_greedy(params, states, goals)` is the deterministic action
 # $\tanh(\text{mean})$ for a batch of states and goals, and `sm.evaluate` rolls it out commanded with $s^*$.
 
 # %%
-config, params = sm.load_policy(run_dir)
+config, params = training.load_policy(run_dir)
 action = np.asarray(sm.policy_greedy(params, np.array([spiral.start]), np.array([spiral.goal])))[0]
 metrics, path = sm.evaluate(params, spiral, spiral.make_envs(1, seed=0))
 end = tuple(int(i) for i in tasks.cell_of(path[-1], spiral.walls.shape))
@@ -173,5 +174,5 @@ assert end == (7, 6) and metrics["eval/success"] == 0
 # 1. Run with `entropy="off"` (α = 0, as released): how quickly does `train/policy_std` in
 #    `metrics.jsonl` collapse toward its floor of 1e-6?
 # 2. Train on the `u-maze` task: does the deterministic policy learn to go around the wall?
-# 3. Command a different goal: with `params` from `sm.load_policy(run_dir)` as above, roll out
+# 3. Command a different goal: with `params` from `training.load_policy(run_dir)` as above, roll out
 #    `sm.policy_greedy(params, s, g)` for a goal the warm-up visited, e.g. g = (3.5, 5.5). Where does it go?

@@ -30,6 +30,7 @@ from IPython.display import Image, display
 
 import analysis
 import sgcrl_mini as sm
+import training
 import tasks
 
 base = sm.make_config("default", task=TASK, env_steps=STEPS, eval_every=max(STEPS // 10, 800),
@@ -40,7 +41,7 @@ runs = {}
 for name, config in variants.items():
     for seed in range(SEEDS):
         run_dir = root / name / f"seed{seed}"
-        sm.train(dataclasses.replace(config, seed=seed), run_dir)
+        training.train(dataclasses.replace(config, seed=seed), run_dir)
         runs.setdefault(name, []).append(analysis.read_run(run_dir))
 results = analysis.summarize(runs)
 for name, entry in results.items():

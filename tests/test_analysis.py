@@ -14,6 +14,7 @@ import pytest
 
 import analysis
 import sgcrl_mini as sm
+import training
 
 ROOT = Path(__file__).parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -258,7 +259,7 @@ def spiral_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("runs") / "spiral-tiny-seed3"
     config = sm.make_config("default", task="spiral", seed=3, env_steps=1_200, num_envs=4, hidden=(16, 16),
                             batch_size=8, warmup_steps=400, eval_every=400, eval_episodes=2)
-    sm.train(config, run_dir)
+    training.train(config, run_dir)
     return run_dir
 
 

@@ -8,7 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import baselines
 import sgcrl_mini as sm
+import training
 
 KEY = jax.random.key(0)
 EPISODES, T = 50, 10
@@ -31,7 +33,7 @@ def labelled_buffer():
 
 def sample(algo, batch_size=8192, **overrides):
     config = sac_config(algo, batch_size=batch_size, **overrides)
-    return [np.asarray(x) for x in sm.sample_transitions(labelled_buffer(), KEY, config)]
+    return [np.asarray(x) for x in baselines.sample_transitions(labelled_buffer(), KEY, config)]
 
 
 def test_sac_transitions_are_consecutive_states_of_one_episode_with_its_commanded_goal():
@@ -76,14 +78,14 @@ def numpy_mlp(layers, x):
 
 def test_the_td_target_is_the_soft_bellman_backup_through_the_target_networks():
     config = sac_config()
-    state = sm.init_train_state(KEY, config, 2, 2)
+    state = baselines.init_train_state(KEY, config, 2, 2)
     # Target networks other than the online ones, so that using the wrong ones shows.
-    target_params = sm.init_train_state(jax.random.key(1), config, 2, 2).critic_params
+    target_params = baselines.init_train_state(jax.random.key(1), config, 2, 2).critic_params
     rng = np.random.default_rng(0)
-    batch = sm.Transitions(*(jnp.asarray(rng.uniform(0, 4, (16, 2)), jnp.float32) for _ in range(4)),
+    batch = baselines.Transitions(*(jnp.asarray(rng.uniform(0, 4, (16, 2)), jnp.float32) for _ in range(4)),
                            reward=jnp.asarray(rng.integers(0, 2, 16), jnp.float32))
     alpha, key = 0.3, jax.random.key(7)
-    target = np.asarray(sm.td_target(target_params, state.policy_params, jnp.float32(alpha), batch, key, 0.99))
+    target = np.asarray(baselines.td_target(target_params, state.policy_params, jnp.float32(alpha), batch, key, 0.99))
 
     next_action, log_prob = (np.asarray(x, np.float64) for x in
                              sm.sample_action(state.policy_params, batch.next_state, batch.goal, key))
@@ -95,13 +97,13 @@ def test_the_td_target_is_the_soft_bellman_backup_through_the_target_networks():
 
 def test_an_update_moves_the_target_networks_tau_of_the_way_to_the_updated_q_functions():
     config = sac_config(tau=0.05)
-    state = sm.init_train_state(KEY, config, 2, 2)
-    state = state._replace(target_critic_params=sm.init_train_state(jax.random.key(1), config, 2, 2).critic_params)
-    batch = sm.sample_transitions(labelled_buffer(), KEY, config)
-    new, metrics = sm.sac_update(state, batch, jax.random.key(2), config)
+    state = baselines.init_train_state(KEY, config, 2, 2)
+    state = state._replace(target_critic_params=baselines.init_train_state(jax.random.key(1), config, 2, 2).critic_params)
+    batch = baselines.sample_transitions(labelled_buffer(), KEY, config)
+    new, metrics = baselines.sac_update(state, batch, jax.random.key(2), config)
     # Its critic regressed on the TD target of the target networks, not the online ones.
     key_target, _ = jax.random.split(jax.random.key(2))
-    target = sm.td_target(state.target_critic_params, state.policy_params, jnp.exp(state.log_alpha), batch,
+    target = baselines.td_target(state.target_critic_params, state.policy_params, jnp.exp(state.log_alpha), batch,
                           key_target, config.gamma)
     assert float(metrics["td_target"]) == pytest.approx(float(jnp.mean(target)), rel=1e-6)
     for old_target, new_q, new_target in zip(*(jax.tree.leaves(p) for p in (
@@ -126,7 +128,7 @@ def test_sac_her_learns_to_cross_the_open_room(tmp_path):
     config = sm.make_config("default", task="open", algo="sac-her", seed=1, env_steps=12_800, num_envs=16,
                             hidden=(64, 64), batch_size=64, warmup_steps=2_000, updates_per_env_step=0.25,
                             eval_every=800)
-    summary = sm.train(config, tmp_path)
+    summary = training.train(config, tmp_path)
     rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert rows[0]["updates"] == 0 and rows[0]["eval/success"] == 0.0  # the untrained policy does not reach it
     assert summary["final_eval_success"] >= 0.9 and rows[-2]["eval/success"] >= 0.9

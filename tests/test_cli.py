@@ -129,8 +129,8 @@ def test_train_writes_a_complete_run_directory_and_force_replaces_it(tmp_path):
     result = sgcrl_mini("train", "open", "--out", str(run_dir), *TINY)
     assert result.returncode == 0, result.stderr
     names = {p.name for p in run_dir.iterdir()}
-    assert names == {"config.json", "metrics.jsonl", "episodes.csv", "trajectories.jsonl", "checkpoint.npz",
-                     "checkpoint.json", "summary.json"}
+    assert names == {"config.json", "metrics.jsonl", "episodes.csv", "trajectories.jsonl", "similarity.jsonl",
+                     "checkpoint.npz", "checkpoint.json", "summary.json"}
     summary = json.loads((run_dir / "summary.json").read_text())
     for key in ("task", "seed", "env_steps", "episodes", "updates", "wall_s", "first_success_episode",
                 "final_eval_success", "best_eval_success", "cells_visited"):
@@ -188,7 +188,7 @@ def test_the_set_up_installs_jupyterlab_and_every_notebook_is_one_it_opens():
 def test_the_live_view_maps_the_cells_visited_and_the_last_evaluation_path():
     import numpy as np
 
-    import cli
+    import display
     import tasks
 
     task = tasks.get_task("u-maze")
@@ -201,7 +201,7 @@ def test_the_live_view_maps_the_cells_visited_and_the_last_evaluation_path():
     visited = np.zeros(walls.size, bool)
     for cell in (start, path_cell, visited_cell):
         visited[cell[0] * width + cell[1]] = True
-    text = cli.maze_map(task, visited, np.array([task.start, np.add(path_cell, 0.5)]))
+    text = display.maze_map(task, visited, np.array([task.start, np.add(path_cell, 0.5)]))
     lines = text.plain.split("\n")
 
     def drawn(cell):
@@ -217,10 +217,10 @@ def test_the_live_view_maps_the_cells_visited_and_the_last_evaluation_path():
 
 
 def test_a_resumed_run_s_bar_starts_at_its_steps_and_its_elapsed_time_goes_on():
-    import cli
+    import display
     import tasks
 
-    display = cli.Display(40_000, [0], tasks.get_task("open"), done=20_000)
+    display = display.Display(40_000, [0], tasks.get_task("open"), done=20_000)
     assert display.bar.tasks[0].completed == 20_000
     display.update([{"seed": 0, "env_steps": 21_000, "episodes": 420, "eval_success": 1.0, "cells_visited": 16,
                      "closest": 0.0, "first_success_episode": 3, "accuracy": 0.5, "wall_s": 3_725.0}])
@@ -228,10 +228,10 @@ def test_a_resumed_run_s_bar_starts_at_its_steps_and_its_elapsed_time_goes_on():
 
 
 def test_the_time_remaining_comes_from_the_pace_of_rows_a_minute_apart():
-    import cli
+    import display
     import tasks
 
-    display = cli.Display(1_000_000, [0], tasks.get_task("sawyer-bin"))
+    display = display.Display(1_000_000, [0], tasks.get_task("sawyer-bin"))
     now = [0.0]
     display.bar.get_time = lambda: now[0]
     for now[0], steps in ((0.0, 24_000), (40.0, 48_000), (80.0, 72_000)):  # 600 env steps/s
@@ -242,14 +242,14 @@ def test_the_time_remaining_comes_from_the_pace_of_rows_a_minute_apart():
 
 
 def test_a_sawyer_seed_s_closest_approach_is_its_last_evaluation_s_distance_a_maze_s_is_in_cells(tmp_path):
-    import cli
+    import display
 
     row = {"env_steps": 24_000, "episodes": 160, "eval/success": 0.0, "eval/min_distance": 0.3123,
            "train/cells_visited": 180, "train/closest_goal_distance_cells": None, "wall_s": 40.0}
     (tmp_path / "metrics.jsonl").write_text(json.dumps(row) + "\n")
-    assert cli.progress_of_dir(tmp_path, 0)["closest"] == 0.3123
+    assert display.progress_of_dir(tmp_path, 0)["closest"] == 0.3123
     (tmp_path / "metrics.jsonl").write_text(json.dumps({**row, "train/closest_goal_distance_cells": 7.0}) + "\n")
-    assert cli.progress_of_dir(tmp_path, 0)["closest"] == 7.0
+    assert display.progress_of_dir(tmp_path, 0)["closest"] == 7.0
 
 
 def test_tensorboard_events_hold_the_rows_of_metrics_jsonl_and_force_removes_them(tmp_path):

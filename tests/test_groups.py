@@ -15,6 +15,7 @@ import pytest
 
 import launch
 import sgcrl_mini as sm
+import training
 from conftest import rows_without_time, train_cli
 
 TINY = ["--steps", "6000", "--num-envs", "4", "--hidden", "16,16", "--batch-size", "8", "--warmup-steps", "400",
@@ -60,9 +61,9 @@ def test_bad_seed_lists_get_one_line_and_exit_2(tmp_path, args, message):
 def test_a_group_of_configs_that_differ_in_more_than_the_seed_is_refused(tmp_path):
     config = sm.make_config("default", task="open")
     with pytest.raises(ValueError, match="batch_size differ"):
-        sm.train_group([config, dataclasses.replace(config, seed=1, batch_size=16)], [tmp_path / "a", tmp_path / "b"])
+        training.train_group([config, dataclasses.replace(config, seed=1, batch_size=16)], [tmp_path / "a", tmp_path / "b"])
     with pytest.raises(ValueError, match="seeds must differ"):
-        sm.train_group([config, config], [tmp_path / "a", tmp_path / "b"])
+        training.train_group([config, config], [tmp_path / "a", tmp_path / "b"])
 
 
 # ------------------------------------------------------------------------------------------------- learning
@@ -74,7 +75,7 @@ def test_a_group_of_three_learns_to_cross_the_open_room_in_every_seed(tmp_path):
                             batch_size=64, warmup_steps=2_000, updates_per_env_step=0.25, eval_every=800)
     seeds = (1, 2, 3)  # seed 0's untrained greedy policy happens to cross the empty room already
     configs = [dataclasses.replace(config, seed=seed) for seed in seeds]
-    summaries = sm.train_group(configs, [tmp_path / f"seed{s}" for s in seeds])
+    summaries = training.train_group(configs, [tmp_path / f"seed{s}" for s in seeds])
     for seed, summary in zip(seeds, summaries):
         first = rows(tmp_path / f"seed{seed}")[0]
         assert first["updates"] == 0 and first["eval/success"] == 0.0
@@ -86,8 +87,8 @@ def test_a_seed_in_a_group_draws_the_random_numbers_it_draws_alone(tmp_path):
     """Same warm-up episodes (NumPy generators), same first updates up to float rounding (JAX keys)."""
     config = sm.make_config("default", task="open", env_steps=1_200, num_envs=4, hidden=(16, 16), batch_size=8,
                             warmup_steps=400, eval_every=400, eval_episodes=2)
-    sm.train_group([dataclasses.replace(config, seed=s) for s in (4, 1)], [tmp_path / "g4", tmp_path / "g1"])
-    sm.train(dataclasses.replace(config, seed=1), tmp_path / "alone")
+    training.train_group([dataclasses.replace(config, seed=s) for s in (4, 1)], [tmp_path / "g4", tmp_path / "g1"])
+    training.train(dataclasses.replace(config, seed=1), tmp_path / "alone")
     warmup = (tmp_path / "alone" / "episodes.csv").read_text().splitlines()[:9]  # header + 8 warm-up episodes
     assert (tmp_path / "g1" / "episodes.csv").read_text().splitlines()[:9] == warmup
     assert (tmp_path / "g4" / "episodes.csv").read_text().splitlines()[:9] != warmup
@@ -221,11 +222,11 @@ def test_the_seed_axis_is_sharded_over_several_devices(tmp_path):
     """Two CPU devices stand in for two GPUs: the group's arrays are split between them and the run trains."""
     script = (
         "import dataclasses, sys, jax, sgcrl_mini as sm\n"
-        "tree = sm.shard_seeds({'w': jax.numpy.zeros((4, 3))})\n"
+        "tree = training.shard_seeds({'w': jax.numpy.zeros((4, 3))})\n"
         "assert len(jax.local_devices()) == 2 and len(tree['w'].sharding.device_set) == 2\n"
         "c = sm.make_config('default', task='open', env_steps=1200, num_envs=4, hidden=(16, 16), batch_size=8,"
         " warmup_steps=400, eval_every=400, eval_episodes=2)\n"
-        "s = sm.train_group([dataclasses.replace(c, seed=i) for i in (0, 1)],"
+        "s = training.train_group([dataclasses.replace(c, seed=i) for i in (0, 1)],"
         " [sys.argv[1] + '/a', sys.argv[1] + '/b'])\n"
         "assert all(x['finished'] and x['updates'] == 250 for x in s)\n")
     env = {**os.environ, "PYTHONPATH": str(ROOT), "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}

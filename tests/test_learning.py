@@ -5,11 +5,12 @@ import json
 import pytest
 
 import sgcrl_mini as sm
+import training
 
 
 def train_and_read(tmp_path, **overrides):
     config = sm.make_config("default", **overrides)
-    summary = sm.train(config, tmp_path)
+    summary = training.train(config, tmp_path)
     rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     return summary, rows
 

@@ -12,6 +12,7 @@ import pytest
 
 import rundir
 import sgcrl_mini as sm
+import training
 from conftest import rows_without_time, train_cli
 
 ROOT = Path(__file__).parents[1]
@@ -116,24 +117,24 @@ def open_config(**overrides):
 
 def stop_after_eight_rounds(config, run_dir):
     rounds = iter(range(10_000))
-    part = sm.train(config, run_dir, should_stop=lambda: next(rounds) == 7)
+    part = training.train(config, run_dir, should_stop=lambda: next(rounds) == 7)
     assert not part["finished"] and part["env_steps"] == 8 * 200
 
 
 @pytest.mark.parametrize("overrides", [{"actor_lag": 0}, {"actor_lag": 3}, {"algo": "sac-her"}])
 def test_resume_in_process_matches_an_uninterrupted_run(tmp_path, overrides):
     config = open_config(**overrides)
-    whole = sm.train(config, tmp_path / "whole")
+    whole = training.train(config, tmp_path / "whole")
     stop_after_eight_rounds(config, tmp_path / "part")
     assert json.loads((tmp_path / "part" / "checkpoint.json").read_text())["stored_episodes"] == 8 * 4
-    resumed = sm.train(config, tmp_path / "part", resume=True)
+    resumed = training.train(config, tmp_path / "part", resume=True)
     assert resumed["finished"] and resumed["final_metrics"] == whole["final_metrics"]
     assert rows_without_time(tmp_path / "part") == rows_without_time(tmp_path / "whole")
 
 
 def test_a_checkpoint_holds_the_stored_episodes_not_the_buffer_capacity(tmp_path):
     """2,000 env steps are 40 episodes of the open maze, in a buffer with room for 19,607: the file holds 40."""
-    sm.train(open_config(env_steps=2000), tmp_path)
+    training.train(open_config(env_steps=2000), tmp_path)
     with np.load(tmp_path / "checkpoint.npz") as data:
         assert data["['buffer'].observations"].shape == (40, 51, 2)
         assert data["['buffer'].actions"].shape == (40, 50, 2)
@@ -144,7 +145,7 @@ def test_a_checkpoint_holds_the_stored_episodes_not_the_buffer_capacity(tmp_path
 def test_a_checkpoint_of_the_whole_buffer_still_resumes_to_the_same_run(tmp_path):
     """Older checkpoints hold the buffer at its full capacity, empty slots included, and no count of episodes."""
     config = open_config()
-    sm.train(config, tmp_path / "whole")
+    training.train(config, tmp_path / "whole")
     stop_after_eight_rounds(config, tmp_path / "part")
     arrays, meta = rundir.read_checkpoint(tmp_path / "part")
     capacity = config.buffer_steps // 51
@@ -154,7 +155,7 @@ def test_a_checkpoint_of_the_whole_buffer_still_resumes_to_the_same_run(tmp_path
         arrays[f"['buffer'].{name}"] = np.concatenate([stored, empty])
     del meta["stored_episodes"]
     np.savez(tmp_path / "part" / "checkpoint.npz", __meta__=np.array(json.dumps(meta)), **arrays)
-    assert sm.train(config, tmp_path / "part", resume=True)["finished"]
+    assert training.train(config, tmp_path / "part", resume=True)["finished"]
     assert rows_without_time(tmp_path / "part") == rows_without_time(tmp_path / "whole")
 
 
@@ -227,7 +228,7 @@ def test_a_batch_larger_than_the_first_buffer_is_refused(tmp_path):
 
 
 def test_a_non_finite_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
-    real = sm.train_steps_group
+    real = training.train_steps_group
     calls = {"n": 0}
 
     def poisoned(state, buffer, keys, config, num_updates):
@@ -236,11 +237,11 @@ def test_a_non_finite_loss_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_
         nan = np.full(len(keys), np.float32("nan"))
         return state, {**metrics, "critic_loss": nan} if calls["n"] == 6 else metrics
 
-    monkeypatch.setattr(sm, "train_steps_group", poisoned)
+    monkeypatch.setattr(training, "train_steps_group", poisoned)
     config = open_config(checkpoint_every=200)
-    with pytest.raises(sm.NonFiniteLoss, match=r"critic_loss became nan by update 300 \(env step 1400, seed 0\)"):
-        sm.train(config, tmp_path)
+    with pytest.raises(training.NonFiniteLoss, match=r"critic_loss became nan by update 300 \(env step 1400, seed 0\)"):
+        training.train(config, tmp_path)
     meta = json.loads((tmp_path / "checkpoint.json").read_text())
     assert meta["counters"]["env_steps"] == 1200  # the last round before the bad one
-    monkeypatch.setattr(sm, "train_steps_group", real)
-    assert sm.train(config, tmp_path, resume=True)["finished"]
+    monkeypatch.setattr(training, "train_steps_group", real)
+    assert training.train(config, tmp_path, resume=True)["finished"]

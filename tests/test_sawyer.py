@@ -161,13 +161,14 @@ def test_exploration_cells_are_1cm_of_object_xy():
 
 def test_a_resumed_sawyer_run_replays_the_uninterrupted_one(tmp_path):
     import sgcrl_mini as sm
+    import training
 
     config = sm.make_config("default", task="sawyer-peg", env_steps=1200, num_envs=2, hidden=(16, 16),
                             batch_size=32, warmup_steps=300, eval_every=300, eval_episodes=1, checkpoint_every=10_000)
-    whole = sm.train(config, tmp_path / "whole")
+    whole = training.train(config, tmp_path / "whole")
     rounds = iter(range(100))
-    sm.train(config, tmp_path / "part", should_stop=lambda: next(rounds) == 1)
-    resumed = sm.train(config, tmp_path / "part", resume=True)
+    training.train(config, tmp_path / "part", should_stop=lambda: next(rounds) == 1)
+    resumed = training.train(config, tmp_path / "part", resume=True)
     assert resumed["final_metrics"] == whole["final_metrics"]
     for log in ("episodes.csv", "trajectories.jsonl"):
         assert (tmp_path / "part" / log).read_text() == (tmp_path / "whole" / log).read_text()

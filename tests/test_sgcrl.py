@@ -10,6 +10,7 @@ import pytest
 
 import rundir
 import sgcrl_mini as sm
+import training
 
 KEY = jax.random.key(0)
 
@@ -108,7 +109,7 @@ def test_lagged_actors_act_with_the_policy_of_their_group():
     new = sm.init_train_state(jax.random.key(2), config, 2, 2).policy_params
     states, goals = np.full((6, 2), 3.0), np.full((6, 2), 9.0)
     keys = jax.random.split(KEY, 4)
-    actions = sm.lagged_actions([new, old], keys, states, goals, t=2)
+    actions = training.lagged_actions([new, old], keys, states, goals, t=2)
     assert np.allclose(actions[0::2], sm.policy_sample(new, states[0::2], goals[0::2], jax.random.fold_in(keys[2], 0)))
     assert np.allclose(actions[1::2], sm.policy_sample(old, states[1::2], goals[1::2], jax.random.fold_in(keys[2], 1)))
 
@@ -120,16 +121,16 @@ def test_training_commands_s_star_in_every_episode_unless_explore_multi_and_eval
     """Alg. 1 as run: which rounds ``run_group`` collects (and with which goals), and the goals its buffer holds."""
     import tasks
 
-    calls, collect_round = [], sm.collect_round
+    calls, collect_round = [], training.collect_round
 
     def recorded(envs, mode, multi_goal, *args, **kwargs):
         calls.append((mode, multi_goal, kwargs.get("refresh") is not None))
         return collect_round(envs, mode, multi_goal, *args, **kwargs)
 
-    monkeypatch.setattr(sm, "collect_round", recorded)
+    monkeypatch.setattr(training, "collect_round", recorded)
     config = sm.make_config("default", task="spiral", explore=explore, env_steps=2_400, num_envs=4, hidden=(16, 16),
                             batch_size=8, warmup_steps=800, eval_every=800, eval_episodes=2)
-    sm.train(config, tmp_path)
+    training.train(config, tmp_path)
     multi = explore == "multi"
     assert [c for c in calls if c[0] != "greedy"] == [("warmup", multi, False)] * 2 + [("sample", multi, True)] * 4
     assert [c for c in calls if c[0] == "greedy"] == [("greedy", False, False)] * 3  # at 800, 1,600, 2,400
@@ -148,7 +149,7 @@ def test_an_evaluation_round_acts_greedily_on_s_star():
 
     task = tasks.get_task("spiral")
     policy = sm.init_train_state(KEY, small_config(), 2, 2).policy_params
-    (episodes,) = sm.collect_round([task.make_envs(5, 0)], "greedy", False, (sm.stack_seeds([policy]),))
+    (episodes,) = training.collect_round([task.make_envs(5, 0)], "greedy", False, (training.stack_seeds([policy]),))
     assert np.array_equal(episodes.commanded_goals, np.tile(task.single_goal, (5, 1)))
     for t in range(task.episode_length):
         states = episodes.observations[:, t].astype(np.float32)
@@ -168,14 +169,14 @@ def test_a_groups_maze_round_in_one_jit_gives_the_episodes_of_the_python_loop(mo
     # Two seeds, each with two lagged policies (env i acts with policy i % 2).
     policies = [[sm.init_train_state(jax.random.key(10 * g + s), config, 2, 2).policy_params for s in (1, 2)]
                 for g in range(2)]
-    stacked = tuple(sm.stack_seeds([policies[g][lag] for g in range(2)]) for lag in range(2))
+    stacked = tuple(training.stack_seeds([policies[g][lag] for g in range(2)]) for lag in range(2))
     keys = jax.random.split(KEY, 2)
-    fused = sm.collect_round([task.make_envs(6, 3 + g) for g in range(2)], mode, multi_goal, stacked, keys,
+    fused = training.collect_round([task.make_envs(6, 3 + g) for g in range(2)], mode, multi_goal, stacked, keys,
                              [np.random.default_rng(g) for g in range(2)])
     for g in range(2):
         envs = task.make_envs(6, 3 + g)
         if mode == "sample":
-            act = partial(sm.lagged_actions, policies[g], jax.random.split(keys[g], task.episode_length))
+            act = partial(training.lagged_actions, policies[g], jax.random.split(keys[g], task.episode_length))
         elif mode == "greedy":
             act = lambda s, goal, t, p=policies[g][0]: np.asarray(sm.policy_greedy(p, s, goal))
         else:
@@ -196,16 +197,16 @@ def test_refresh_every_drives_one_episode_with_successive_policies():
     task = tasks.get_task("spiral")
     config = small_config()
     schedule = [sm.init_train_state(jax.random.key(s), config, 2, 2).policy_params for s in (1, 2, 3)]
-    handed = iter([(sm.stack_seeds([p]),) for p in schedule[1:]])
+    handed = iter([(training.stack_seeds([p]),) for p in schedule[1:]])
     keys = jax.random.split(KEY, 1)
-    fused = sm.collect_round([task.make_envs(6, 3)], "sample", False, (sm.stack_seeds([schedule[0]]),), keys,
+    fused = training.collect_round([task.make_envs(6, 3)], "sample", False, (training.stack_seeds([schedule[0]]),), keys,
                              refresh=lambda: next(handed), refresh_every=40)[0]
     step_keys = jax.random.split(keys[0], task.episode_length)
-    act = lambda s, g, t: sm.lagged_actions([schedule[t // 40]], step_keys, s, g, t)  # noqa: E731
+    act = lambda s, g, t: training.lagged_actions([schedule[t // 40]], step_keys, s, g, t)  # noqa: E731
     loop = sm.collect_episodes(task.make_envs(6, 3), act, multi_goal=False)
     for name in sm.Episodes._fields:
         assert np.array_equal(getattr(fused, name), getattr(loop, name)), name
-    unrefreshed = sm.collect_round([task.make_envs(6, 3)], "sample", False, (sm.stack_seeds([schedule[0]]),), keys)[0]
+    unrefreshed = training.collect_round([task.make_envs(6, 3)], "sample", False, (training.stack_seeds([schedule[0]]),), keys)[0]
     assert np.array_equal(unrefreshed.actions[:, :40], fused.actions[:, :40])
     assert not np.array_equal(unrefreshed.actions[:, 40:], fused.actions[:, 40:])
 
@@ -213,8 +214,8 @@ def test_refresh_every_drives_one_episode_with_successive_policies():
 def test_refresh_every_updates_within_the_episode_and_pays_the_same_updates(tmp_path):
     base = small_config(task="open", env_steps=2_400, num_envs=4, warmup_steps=400, eval_every=400,
                         eval_episodes=2, updates_per_env_step=1.0, updates_per_call=10)
-    whole = sm.train(base, tmp_path / "whole")
-    refreshed = sm.train(dataclasses.replace(base, refresh_every=10), tmp_path / "refreshed")
+    whole = training.train(base, tmp_path / "whole")
+    refreshed = training.train(dataclasses.replace(base, refresh_every=10), tmp_path / "refreshed")
     assert whole["updates"] == refreshed["updates"] == 2_200  # from the warm-up's last round on
     assert whole["final_metrics"] != refreshed["final_metrics"]  # the episodes saw other policies
     with pytest.raises(ValueError, match=r"refresh_every must be an integer in \[0, 50\]"):

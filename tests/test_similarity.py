@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 
 import analysis
+import rundir
 import sgcrl_mini as sm
+import training
 import tasks
 
 
@@ -50,16 +52,16 @@ def test_summaries_split_visited_from_unvisited_cells_and_find_the_peak():
     value = np.array([1.0, 3.0, 50.0, -4.0])
     cosine = np.array([0.1, 0.3, 0.9, -0.5])
     visited = np.array([True, True, False, False])
-    summary = sm.similarity_summary(cells, value, cosine, visited)
+    summary = training.similarity_summary(cells, value, cosine, visited)
     assert summary["similarity/visited_mean"] == 2.0
     assert summary["similarity/unvisited_mean"] == 23.0
     assert summary["similarity/unvisited_max"] == 50.0
     assert summary["similarity/peak_cell"] == [1, 1]
     assert summary["similarity/cosine_visited_mean"] == pytest.approx(0.2)
     assert summary["similarity/cosine_unvisited_mean"] == pytest.approx(0.2)
-    everything = sm.similarity_summary(cells, value, cosine, np.ones(4, bool))
+    everything = training.similarity_summary(cells, value, cosine, np.ones(4, bool))
     assert everything["similarity/unvisited_mean"] is None and everything["similarity/unvisited_max"] is None
-    monolithic = sm.similarity_summary(cells, value, np.full(4, np.nan), visited)
+    monolithic = training.similarity_summary(cells, value, np.full(4, np.nan), visited)
     assert monolithic["similarity/cosine_visited_mean"] is None
 
 
@@ -68,7 +70,7 @@ def small_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("similarity") / "run"
     config = sm.make_config("default", task="u-maze", env_steps=3000, num_envs=4, hidden=(16, 16), batch_size=8,
                             warmup_steps=1000, eval_every=1000, eval_episodes=2)
-    sm.train(config, run_dir)
+    training.train(config, run_dir)
     return config, run_dir
 
 
@@ -80,7 +82,7 @@ def test_the_logged_map_is_the_critic_evaluated_by_hand_at_every_free_cell(small
     assert [row["env_steps"] for row in rows] == [row["env_steps"] for row in metrics] == [1000, 2000, 3000]
     # The last evaluation used the parameters the final checkpoint holds.
     template = sm.init_train_state(jax.random.key(0), config, task.obs_dim, task.action_dim)
-    state = sm.rundir.load_checkpoint(run_dir, {"train_state": template})[0]["train_state"]
+    state = rundir.load_checkpoint(run_dir, {"train_state": template})[0]["train_state"]
     walls, goal = task.walls, task.single_goal.astype(np.float32)
     value, cosine = np.array(rows[-1]["value"], float), np.array(rows[-1]["cosine"], float)
     assert np.isnan(value[walls == 1]).all() and np.isfinite(value[walls == 0]).all()
@@ -114,6 +116,6 @@ def test_plot_draws_the_map_and_its_curves(small_run):
 def test_a_sawyer_or_sac_run_writes_no_map(tmp_path):
     config = sm.make_config("default", task="open", algo="sac", env_steps=800, num_envs=4, hidden=(16, 16),
                             batch_size=8, warmup_steps=400, eval_every=400, eval_episodes=2)
-    sm.train(config, tmp_path / "sac")
+    training.train(config, tmp_path / "sac")
     assert not (tmp_path / "sac" / "similarity.jsonl").exists()
     assert "similarity/visited_mean" not in json.loads((tmp_path / "sac" / "metrics.jsonl").read_text().splitlines()[0])
