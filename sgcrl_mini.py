@@ -1,4 +1,4 @@
-"""Single-goal contrastive RL (SGCRL; Liu, Tang & Eysenbach, NeurIPS 2024), in plain JAX.
+"""Single-goal contrastive RL (SGCRL; Liu, Tang & Eysenbach, ICLR 2025), in plain JAX.
 
 Read next to the paper (``single_goal_crl.tex``). The sections follow it:
 

@@ -1,7 +1,7 @@
 # %% [markdown]
 # # 1. The spiral maze, and why exploration is hard
 #
-# *Single-goal contrastive RL* (SGCRL; Liu, Tang & Eysenbach, NeurIPS 2024) learns to reach one hard goal
+# *Single-goal contrastive RL* (SGCRL; Liu, Tang & Eysenbach, ICLR 2025) learns to reach one hard goal
 # $s^*$ with **no reward, no demonstrations and no curriculum**. This course steps through it piece by piece,
 # always importing the real code of `sgcrl_mini` and `tasks`.
 #
