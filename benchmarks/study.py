@@ -6,7 +6,7 @@ Each DIR is a group directory (``sgcrl-mini train spiral --seeds 0-9 --out DIR``
 (``ablations/NAME/VARIANT``) or a run directory. For each:
 the env steps reached (the fewest over its seeds), the seeds that explored (visited at least 28 cells, more
 than uniformly random episodes of that budget do: ``python benchmarks/study.py --chance`` counts them), the
-seeds solved (an evaluation with success >= 0.9) with the 95 % Wilson interval, Fisher's exact test of the
+seeds with a training episode that reached s*, the seeds solved (an evaluation with success >= 0.9) with the 95 % Wilson interval, Fisher's exact test of the
 seeds solved against the first DIR's, the seeds whose last evaluation is >= 0.9 too ("stays solved"), the mean
 success of the evaluations in the last fifth of the env steps (± s.e. over seeds), the median env steps to the
 first evaluation >= 0.9 and to the first successful training episode (seeds that never got there count as
@@ -91,7 +91,7 @@ def median_or_dash(values: list, count: int) -> str:
 
 
 def main(paths: list[str], at: float = float("inf")) -> None:
-    header = ("setting", "env steps", "explored", "solved", "95% interval", "p against the first", "stays solved",
+    header = ("setting", "env steps", "explored", "reached s* in training", "solved", "95% interval", "p against the first", "stays solved",
               "mean eval success, last fifth", "median env steps to eval>=0.9", "median first-success episode",
               "median cells 1M/2M/4M/end",
               f"training success, last {LATE_EPISODES:,} episodes (seeds > 0; max)")
@@ -110,7 +110,9 @@ def main(paths: list[str], at: float = float("inf")) -> None:
         cells = "/".join(median_or_dash([f["cells"][k] for f in facts if f["cells"][k] is not None], n)
                          for k in (1, 2, 4, "end"))
         steps = f"{min(f['env_steps'] for f in facts) / 1e6:.2f}M"
-        print(" | ".join([path.name, steps, f"{sum(f['explored'] for f in facts)}/{n}", f"{len(solved)}/{n}",
+        reached = sum(f["first_success_episode"] is not None for f in facts)
+        print(" | ".join([path.name, steps, f"{sum(f['explored'] for f in facts)}/{n}", f"{reached}/{n}",
+                          f"{len(solved)}/{n}",
                           f"{low:.2f}-{high:.2f}", p,
                           f"{sum(f['stays_solved'] for f in facts)}/{n}",
                           "{:.2f} ± {:.2f}".format(*mean_se([f["late_eval_success"] for f in facts])),
