@@ -580,8 +580,10 @@ def run_group(config: Config, runs: list[SeedRun], on_progress, should_stop) -> 
     stretch = config.refresh_every or runs[0].task.episode_length  # env steps per env between updates
     timings = dict(lead.timings)
     start = time.perf_counter() - lead.wall_s
-    map_states = None if runs[0].map_cells is None else jnp.asarray(runs[0].map_cells + 0.5, jnp.float32)
-    single_goal = jnp.asarray(runs[0].task.single_goal, jnp.float32)  # the cell centres above, commanded with s*
+    map_states, single_goal = None, None  # the goal-similarity map: the free cells' centres, commanded with s*
+    if runs[0].map_cells is not None:
+        map_states = jnp.asarray(runs[0].map_cells + 0.5, jnp.float32)
+        single_goal = jnp.asarray(runs[0].task.single_goal, jnp.float32)
 
     def clocked(phase: str, tick: float) -> None:
         timings[phase] += time.perf_counter() - tick
