@@ -320,7 +320,9 @@ class PointMaze:
 # The state is [hand xyz (3), gripper opening (1), object part]; the goal has the same layout and is built by
 # hand as an "ideal" final state: the hand a little above (bin, box) or beside (peg) the object target, the
 # gripper at 0.4 (closed on the object), the object at its target. Meta-World's own observation, reward and
-# success are not used; its reset and step run unchanged (SPEC §2.6 trap 1) and their observation is dropped.
+# success are not used: its physics runs unchanged (SPEC §2.6 trap 1), through :func:`physics_step` and
+# :func:`physics_reset`, which leave out only what computes them (tested bit for bit against Meta-World's own step
+# and reset, which :class:`MetaWorldSawyerEnvs` keeps as the reference).
 
 GRIPPER_GOAL = 0.4
 BOX_QUAT_GOAL = np.array([0.707, 0.0, 0.0, 0.707])  # the lid upright, mujoco order (w, x, y, z)
@@ -416,6 +418,51 @@ def make_metaworld_env(env_name: str, seed: int, render: bool):
     return env
 
 
+def physics_step(env, action: np.ndarray) -> None:
+    """The physics of Meta-World's ``SawyerXYZEnv.step``, through its own functions, and nothing else.
+
+    Left out, as none of it changes the simulation: the observation (``_get_obs``: frame stacking, and for the peg
+    a scipy rotation every step), its clipping into ``_last_stable_obs``, the dense reward and info dict
+    (``evaluate_state``), which took half (box) to three quarters (peg) of a step; the target sites
+    (``_set_pos_site``), which ``mj_forward`` writes over at once; and the ``_did_see_sim_exception`` branch,
+    which Meta-World v3 never enters (nothing sets that flag). The mocap is still clipped to its box, inside
+    ``set_xyz_action``, as that moves the hand."""
+    import mujoco
+
+    env.set_xyz_action(action[:3])
+    if env.curr_path_length >= env.max_path_length:
+        raise ValueError("You must reset the env manually once truncate==True")
+    env.do_simulation([action[-1], -action[-1]], n_frames=env.frame_skip)
+    env.curr_path_length += 1
+    # Not only for the state (mj_step leaves positions one substep behind qpos): mj_forward also writes the warm
+    # start of the next step's constraint solver, so without it the trajectory differs from the second step on.
+    mujoco.mj_forward(env.model, env.data)
+
+
+def physics_reset(env) -> None:
+    """Meta-World's ``env.reset()`` without the hand's 250 settling substeps of its first ``reset_model``.
+
+    ``SawyerXYZEnv.reset`` calls ``reset_model`` and then ``MujocoEnv.reset``, which wipes the simulation
+    (``mj_resetData``) and calls ``reset_model`` again. Only two things outlive the first call: its draws from
+    ``env.np_random`` and its moves of the model (the box's place), and neither depends on where the hand settles:
+    the draws are uniform, rejected on their own values, and the box's height is read from a body without joints,
+    which stays where the model puts it."""
+    import mujoco
+
+    env.curr_path_length = 0
+    env._reset_hand = _no_hand_reset  # shadows the method for the first call only
+    try:
+        env.reset_model()
+    finally:
+        del env._reset_hand
+    mujoco.mj_resetData(env.model, env.data)
+    env.reset_model()
+
+
+def _no_hand_reset(steps: int = 50) -> None:
+    pass
+
+
 class SawyerEnvs:
     """``num_envs`` Meta-World environments stepped one after another, with the interface of PointMaze."""
 
@@ -463,7 +510,7 @@ class SawyerEnvs:
             # Reseeded from self.rng every episode, so one generator (checkpointed by the training loop) holds all
             # the randomness and a resumed run replays exactly the episodes of an uninterrupted one.
             env.seed(int(self.rng.integers(2**31 - 1)))
-            env.reset()
+            self.reset_env(env)
             state = self.state(env)
             self.single_goals[i] = self.task.goal_state(self.single_object_goal(env))
             self.goals[i] = (self.task.goal_state(self.sampled_object_goal(env, state[4:7])) if multi_goal
@@ -473,9 +520,12 @@ class SawyerEnvs:
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         for env, action in zip(self.envs, np.asarray(actions, dtype=np.float64)):
-            env.step(np.clip(action, -1.0, 1.0))
+            self.step_env(env, np.clip(action, -1.0, 1.0))
         states = self.observe()
         return states, self.task.success(states, self.goals)
+
+    reset_env = staticmethod(physics_reset)
+    step_env = staticmethod(physics_step)
 
     def observe(self) -> np.ndarray:
         return np.stack([self.state(env) for env in self.envs])
@@ -510,6 +560,19 @@ class SawyerEnvs:
         for env in self.envs:
             env.close()
             env.mujoco_renderer = None  # the closed renderer too, so that its context goes now, not at exit
+
+
+class MetaWorldSawyerEnvs(SawyerEnvs):
+    """:class:`SawyerEnvs` through Meta-World's own ``env.reset()`` and ``env.step()``: the reference that the lean
+    path must match bit for bit (``tests/test_sawyer.py``) and the "before" of ``benchmarks/bench.py sawyer``."""
+
+    @staticmethod
+    def reset_env(env) -> None:
+        env.reset()
+
+    @staticmethod
+    def step_env(env, action: np.ndarray) -> None:
+        env.step(action)
 
 
 Task = MazeTask | SawyerTask

@@ -131,6 +131,23 @@ def test_the_same_seed_gives_identical_resets_and_first_steps():
 
 
 @pytest.mark.parametrize("task", [BIN, BOX, PEG], ids=lambda t: t.name)
+def test_the_lean_step_and_reset_give_bit_for_bit_the_states_of_metaworlds_own(task):
+    """Two full episodes, through a reset, of the physics-only step and reset and of Meta-World's env.step and
+    env.reset with the state read by name, from the same seed and actions. Each env drifts its own way, so that
+    some hands are pushed against the mocap's box and some grippers closed."""
+    lean = task.make_envs(4, 3)
+    reference = tasks.MetaWorldSawyerEnvs(task, 4, np.random.default_rng(3))
+    rng = np.random.default_rng(1)
+    for _ in range(2):
+        for lean_part, reference_part in zip(lean.reset(), reference.reset()):
+            assert np.array_equal(lean_part, reference_part)
+        drift = rng.uniform(-0.8, 0.8, (4, 4))
+        for t in range(task.episode_length):
+            actions = rng.uniform(-1, 1, (4, 4)) + drift
+            assert np.array_equal(lean.step(actions)[0], reference.step(actions)[0]), f"step {t}"
+
+
+@pytest.mark.parametrize("task", [BIN, BOX, PEG], ids=lambda t: t.name)
 def test_perturbation_moves_the_object_by_exactly_delta(task):
     envs = task.make_envs(2, 1)
     envs.reset()
