@@ -29,7 +29,7 @@ import atexit
 from collections import deque
 from dataclasses import dataclass
 from functools import cache
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
@@ -463,6 +463,25 @@ def _no_hand_reset(steps: int = 50) -> None:
     pass
 
 
+class StateIndex(NamedTuple):
+    """Where a task's state lies in MuJoCo's arrays: body ids (``data.xpos``) and site ids (``data.site_xpos``),
+    looked up once, as the lookups by name took 40 % of the state's time."""
+
+    hand: int
+    right_finger: int
+    left_finger: int
+    object_body: int
+    """The object's body (bin, box), whose position and (box) orientation are the object part; -1 for the peg."""
+    object_site: int
+    """The peg's head, the peg's object part; -1 otherwise."""
+
+    @classmethod
+    def of(cls, kind: str, model) -> StateIndex:
+        body = {"bin": "obj", "box": "top_link"}.get(kind)
+        return cls(model.body("hand").id, model.site("rightEndEffector").id, model.site("leftEndEffector").id,
+                   model.body(body).id if body else -1, model.site("pegHead").id if kind == "peg" else -1)
+
+
 class SawyerEnvs:
     """``num_envs`` Meta-World environments stepped one after another, with the interface of PointMaze."""
 
@@ -475,19 +494,22 @@ class SawyerEnvs:
         self.goals = np.zeros((num_envs, task.obs_dim))
         self.single_goals = np.zeros((num_envs, task.obs_dim))
         self.closes_at_exit = False
+        self.index = StateIndex.of(task.kind, self.envs[0].model)
 
     def state(self, env) -> np.ndarray:
-        """[hand (3), gripper opening (1), object part]: copies, never Meta-World's live views."""
-        hand = np.array(env.get_endeff_pos())
-        fingers = env._get_site_pos("rightEndEffector") - env._get_site_pos("leftEndEffector")
+        """[hand (3), gripper opening (1), object part]: a new array, never Meta-World's live views. The values of
+        ``env.get_endeff_pos()``, the fingers' sites, ``env._get_pos_objects()`` (the peg's head for the peg) and
+        ``env._get_quat_objects()`` (box), read by id."""
+        data, index = env.data, self.index
+        fingers = data.site_xpos[index.right_finger] - data.site_xpos[index.left_finger]
         gripper = np.clip(np.linalg.norm(fingers) / 0.1, 0.0, 1.0)
         if self.task.kind == "peg":
-            obj = env._get_site_pos("pegHead")
+            obj = data.site_xpos[index.object_site]
         else:
-            obj = np.array(env._get_pos_objects())
-        parts = [hand, [gripper], obj]
+            obj = data.xpos[index.object_body]
+        parts = [data.xpos[index.hand], [gripper], obj]
         if self.task.kind == "box":
-            parts.append(np.array(env._get_quat_objects()))
+            parts.append(data.xquat[index.object_body])
         return np.concatenate(parts)
 
     def single_object_goal(self, env) -> np.ndarray:
@@ -563,8 +585,19 @@ class SawyerEnvs:
 
 
 class MetaWorldSawyerEnvs(SawyerEnvs):
-    """:class:`SawyerEnvs` through Meta-World's own ``env.reset()`` and ``env.step()``: the reference that the lean
-    path must match bit for bit (``tests/test_sawyer.py``) and the "before" of ``benchmarks/bench.py sawyer``."""
+    """:class:`SawyerEnvs` through Meta-World's own ``env.reset()`` and ``env.step()``, the state read through its
+    accessors by name: the reference that the lean path must match bit for bit (``tests/test_sawyer.py``) and the
+    "before" of ``benchmarks/bench.py sawyer``."""
+
+    def state(self, env) -> np.ndarray:
+        hand = np.array(env.get_endeff_pos())
+        fingers = env._get_site_pos("rightEndEffector") - env._get_site_pos("leftEndEffector")
+        gripper = np.clip(np.linalg.norm(fingers) / 0.1, 0.0, 1.0)
+        obj = env._get_site_pos("pegHead") if self.task.kind == "peg" else np.array(env._get_pos_objects())
+        parts = [hand, [gripper], obj]
+        if self.task.kind == "box":
+            parts.append(np.array(env._get_quat_objects()))
+        return np.concatenate(parts)
 
     @staticmethod
     def reset_env(env) -> None:
