@@ -6,7 +6,9 @@ update: updates/s of one jitted update per call (batch sampled by the host, the 
         large float32 matmul measured in the same process, as this CPU's practical peak.
 env:    env steps/s of the vectorised maze with random actions at 1, 16, 64, 256 envs, and of collection with the
         policy in the loop (one jitted policy call per step).
-sawyer: env steps/s of each Sawyer task with random actions, one env and four stepped in a loop (reset included).
+sawyer: env steps/s of each Sawyer task with random actions, 16 envs, before (Meta-World's own step and reset) and
+        after (the lean physics step and reset of tasks.SawyerEnvs): stepping alone, and a whole round through
+        collect_episodes; per wall-clock and per CPU second; the ratio after/before of back-to-back pairs.
 Each figure is the median over --repeats timed repetitions.
 """
 
@@ -156,10 +158,46 @@ def bench_groups(repeats, sizes=(1, 2, 5, 10, 20), calls=10, critic="inner"):
     return results
 
 
-def bench_sawyer(repeats, steps=150):
-    """Env steps/s of each Sawyer task with random actions: one env, and N envs stepped in a loop."""
-    return {f"{name}_{n}_envs": random_action_rate(tasks.get_task(name), n, steps, repeats)
-            for name in ("sawyer-bin", "sawyer-box", "sawyer-peg") for n in (1, 4)}
+def wall_and_cpu_seconds(fn):
+    """Wall-clock and CPU seconds of one call of ``fn``: on a loaded host the CPU time is the steadier."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    fn()
+    return {"wall": time.perf_counter() - wall, "cpu": time.process_time() - cpu}
+
+
+def sawyer_rates(envs_class, task, actions):
+    """Env steps/s of one ``envs_class`` of ``task`` driven by ``actions`` (T, N, 4), per wall-clock and per CPU
+    second: ``step``, T steps after an untimed reset; ``round``, one episode through ``collect_episodes`` as
+    training collects it, reset included."""
+    steps, num_envs = actions.shape[:2]
+    envs = envs_class(task, num_envs, np.random.default_rng(0))
+
+    def step():
+        for a in actions:
+            envs.step(a)
+
+    envs.reset()
+    rates = {f"step_{clock}": num_envs * steps / seconds for clock, seconds in wall_and_cpu_seconds(step).items()}
+    seconds = wall_and_cpu_seconds(lambda: sm.collect_episodes(envs, lambda s, g, t: actions[t], multi_goal=False))
+    return rates | {f"round_{clock}": num_envs * steps / s for clock, s in seconds.items()}
+
+
+def bench_sawyer(repeats, num_envs=16):
+    """Env steps/s of each Sawyer task under uniform random actions, 16 envs, before (Meta-World's own reset and
+    step, ``tasks.MetaWorldSawyerEnvs``) and after (the lean ``tasks.SawyerEnvs``). The two alternate, so that the
+    host's drift falls on both alike; each ratio is the median of the ratios of back-to-back pairs."""
+    results = {}
+    for name in ("sawyer-bin", "sawyer-box", "sawyer-peg"):
+        task = tasks.get_task(name)
+        actions = np.random.default_rng(0).uniform(-1, 1, (task.episode_length, num_envs, task.action_dim))
+        pairs = [(sawyer_rates(tasks.MetaWorldSawyerEnvs, task, actions), sawyer_rates(tasks.SawyerEnvs, task, actions))
+                 for _ in range(repeats)]
+        for what in pairs[0][0]:
+            before, after = [b[what] for b, _ in pairs], [a[what] for _, a in pairs]
+            results[f"{name}_{what}_{num_envs}_envs"] = {
+                "before": round(statistics.median(before)), "after": round(statistics.median(after)),
+                "after_over_before": round(statistics.median(a / b for a, b in zip(after, before)), 2)}
+    return results
 
 
 def main():
