@@ -26,9 +26,12 @@ ACTOR_GOALS = ("mixed", "single")
 ENTROPY_MODES = ("off", "adaptive", "fixed")
 BATCH_MODES = ("iid", "episodes")
 ALGOS = ("sgcrl", "sac", "sac-her")
+LAYER_NORM_PARTS = ("none", "critic", "actor", "both")
 # The fields that take one of a few values, and those values.
 CHOICES = {"algo": ALGOS, "explore": EXPLORE_MODES, "actor_goals": ACTOR_GOALS, "critic": CRITICS,
-           "entropy": ENTROPY_MODES, "batches": BATCH_MODES}
+           "entropy": ENTROPY_MODES, "batches": BATCH_MODES, "layer_norm": LAYER_NORM_PARTS}
+# The options of SGCRL's critic and networks that are not the paper's, each with the value that leaves it off.
+SGCRL_OPTIONS_OFF = {"layer_norm": "none", "blocks": 0}
 
 
 @dataclass(frozen=True)
@@ -61,6 +64,13 @@ class Config:
     hidden: tuple[int, ...] = _param((256, 256), "Hidden layer sizes of φ, ψ and the policy.")
     repr_dim: int = _param(64, "Dimension of the representations φ(s,a) and ψ(g).")
     logsumexp_coef: float = _param(0.01, "Weight of the logsumexp² regulariser in the critic loss.")
+    layer_norm: str = _param("none", "LayerNorm without learned gain or bias between each hidden Dense layer and "
+                                     "its ReLU (Dense, LayerNorm, activation, as JaxGCRL's use_ln), in the "
+                                     "'critic' (φ and ψ, or the monolithic Q), the 'actor', 'both' or 'none'.")
+    blocks: int = _param(0, "Residual depth of Wang et al. 2025 ('1000 Layer Networks'): N > 0 makes φ, ψ (or the "
+                            "monolithic Q) and the policy torso Dense(width), LayerNorm, Swish, then N blocks of "
+                            "4 × (Dense, LayerNorm, Swish) with a skip around each (then the output layer), with "
+                            "width = the first --hidden size; 0 = the ReLU MLP of --hidden.")
     tau: float = _param(0.005, "SAC: the target networks' EMA term (tab:hyperparameters).")
     her_ratio: float = _param(0.8, "sac-her: fraction of rows whose goal is relabelled to a later state of their "
                                    "episode (HER's 'future' strategy with k = 4 goals per transition: 4/5).")
@@ -102,6 +112,14 @@ class Config:
             raise ValueError(f"warmup_steps must be >= 0; got {self.warmup_steps!r}")
         if not isinstance(self.actor_lag, int) or not 0 <= self.actor_lag < self.num_envs:
             raise ValueError(f"actor_lag must be an integer in [0, num_envs); got {self.actor_lag!r}")
+        if isinstance(self.blocks, bool) or not isinstance(self.blocks, int) or self.blocks < 0:
+            raise ValueError(f"blocks must be a non-negative integer; got {self.blocks!r}")
+        if self.blocks > 0 and self.layer_norm != "none":
+            raise ValueError("layer_norm must be none when blocks > 0: the residual networks normalise every layer")
+        changed = [name for name, off in SGCRL_OPTIONS_OFF.items() if getattr(self, name) != off]
+        if self.algo != "sgcrl" and changed:
+            raise ValueError(f"{', '.join(changed)} shape SGCRL's contrastive critic and networks; algo {self.algo} "
+                             "does not take them")
         if self.algo != "sgcrl" and (self.critic, self.actor_goals) != ("inner", "mixed"):
             raise ValueError(f"critic and actor_goals choose SGCRL's critic and actor goals; algo {self.algo} "
                              "learns twin Q functions on its own goals")

@@ -4,7 +4,8 @@ Read next to the paper (``single_goal_crl.tex``). The sections follow it:
 
 1. ``Config``: the hyperparameters of ``tab:hyperparameters``, and the presets (in ``config.py``).
 2. The episode buffer and geometric future goals (§Contrastive RL: "sampling a future state s_f = s_{t+Δ}").
-3. The critic: the inner product φ(s, a)·ψ(g), and the monolithic Q(s, a, g) ablation (``fig:monolithic``).
+3. The critic: the inner product φ(s, a)·ψ(g), and the monolithic Q(s, a, g) ablation (``fig:monolithic``);
+   options, all off by default, normalise it (layer_norm) or deepen it (blocks).
 4. The critic loss, Eq. ``eq:critic-loss``: InfoNCE over the B×B logits plus 0.01·logsumexp².
 5. The actor and its loss, Eq. ``eq:actor-loss``.
 6. One pure, jitted update of ``(state, batch, key)``; K of them fused with ``lax.scan``.
@@ -146,40 +147,107 @@ def lecun_uniform(key, fan_in, fan_out):
     return jax.random.uniform(key, (fan_in, fan_out), jnp.float32, -limit, limit)
 
 
-def init_mlp(key: jax.Array, sizes: list[int], init=glorot_uniform) -> list[Params]:
-    """Layers ``sizes[0] -> sizes[1] -> ...``, weights from ``init``, biases 0."""
+def init_mlp(key: jax.Array, sizes: list[int], init=glorot_uniform, normalise: bool = False,
+             activate_final: bool = False) -> list[Params]:
+    """Layers ``sizes[0] -> sizes[1] -> ...``, weights from ``init``, biases 0. With ``normalise`` each layer
+    that :func:`mlp` activates (all but the last, or all with ``activate_final``) holds an empty "layer_norm"
+    entry: the normalisation learns nothing, so the entry is how the params say that it is there."""
     keys = jax.random.split(key, len(sizes) - 1)
-    return [{"w": init(k, n_in, n_out), "b": jnp.zeros(n_out)} for k, n_in, n_out in zip(keys, sizes, sizes[1:])]
+    layers = [{"w": init(k, n_in, n_out), "b": jnp.zeros(n_out)} for k, n_in, n_out in zip(keys, sizes, sizes[1:])]
+    if normalise:
+        for layer in layers if activate_final else layers[:-1]:
+            layer["layer_norm"] = {}
+    return layers
+
+
+def dense(layer: Params, x: jax.Array) -> jax.Array:
+    return x @ layer["w"] + layer["b"]
+
+
+def layer_norm(x: jax.Array) -> jax.Array:
+    """x standardised over its features (last axis), with no learned gain or bias; eps 1e-6 as flax's."""
+    mean = jnp.mean(x, axis=-1, keepdims=True)
+    return (x - mean) * jax.lax.rsqrt(jnp.var(x, axis=-1, keepdims=True) + 1e-6)
 
 
 def mlp(layers: list[Params], x: jax.Array, activate_final: bool = False) -> jax.Array:
     for i, layer in enumerate(layers):
-        x = x @ layer["w"] + layer["b"]
+        x = dense(layer, x)
+        if "layer_norm" in layer:  # JaxGCRL's use_ln: Dense -> LayerNorm -> activation
+            x = layer_norm(x)
         if i < len(layers) - 1 or activate_final:
             x = jax.nn.relu(x)
     return x
 
 
+# The residual networks of "1000 Layer Networks for Self-Supervised RL" (Wang et al. 2025, option ``blocks``):
+# depth trains there because every block is normalised and bypassed by a skip connection.
+
+
+def init_residual(key: jax.Array, in_dim: int, width: int, blocks: int, out_dim: int | None,
+                  init=glorot_uniform) -> Params:
+    """Dense(in_dim -> width), then ``blocks`` blocks of 4 Dense(width -> width), then a linear Dense(width ->
+    out_dim), or no output layer where ``out_dim`` is None (the policy torso, whose heads are its outputs)."""
+    key_input, key_blocks, key_output = jax.random.split(key, 3)
+    params = {"input": init_mlp(key_input, [in_dim, width], init)[0],
+              "blocks": [init_mlp(k, [width] * 5, init) for k in jax.random.split(key_blocks, blocks)]}
+    if out_dim is not None:
+        params["output"] = init_mlp(key_output, [width, out_dim], init)[0]
+    return params
+
+
+def residual_network(params: Params, x: jax.Array) -> jax.Array:
+    """Every Dense but the output is followed by LayerNorm and Swish, the first one too (as the encoders of
+    their train.py); x + block(x) around each block."""
+    x = jax.nn.swish(layer_norm(dense(params["input"], x)))
+    for block in params["blocks"]:
+        skip = x
+        for layer in block:
+            x = jax.nn.swish(layer_norm(dense(layer, x)))
+        x = x + skip
+    return dense(params["output"], x) if "output" in params else x
+
+
+def network(params: list[Params] | Params, x: jax.Array, activate_final: bool = False) -> jax.Array:
+    """The network ``params`` hold: an MLP (a list of layers) or a residual network (a dict). ``activate_final``
+    is the MLP's; a residual network without an output layer ends with its last block, activated already."""
+    if isinstance(params, dict):
+        return residual_network(params, x)
+    return mlp(params, x, activate_final)
+
+
+def init_network(key: jax.Array, config: Config, part: str, in_dim: int, out_dim: int | None,
+                 init=glorot_uniform) -> list[Params] | Params:
+    """One of φ, ψ, Q (``part`` 'critic') or the policy torso ('actor', ``out_dim`` None: its last hidden layer
+    is its output): the residual network with ``config.blocks`` > 0, else the MLP of ``config.hidden``, with
+    LayerNorm where ``config.layer_norm`` names the part."""
+    if config.blocks > 0:
+        return init_residual(key, in_dim, config.hidden[0], config.blocks, out_dim, init)
+    normalise = config.layer_norm in (part, "both")
+    if out_dim is None:
+        return init_mlp(key, [in_dim, *config.hidden], init, normalise, activate_final=True)
+    return init_mlp(key, [in_dim, *config.hidden, out_dim], init, normalise)
+
+
 def init_critic(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -> Params:
     """φ: (s, a) -> R^d and ψ: g -> R^d (inner), or Q: (s, a, g) -> R (monolithic); Glorot init."""
     key_sa, key_g = jax.random.split(key)
-    hidden = list(config.hidden)
     if config.critic == "inner":
         return {
-            "sa_encoder": init_mlp(key_sa, [obs_dim + action_dim, *hidden, config.repr_dim]),
-            "g_encoder": init_mlp(key_g, [obs_dim, *hidden, config.repr_dim]),
+            "sa_encoder": init_network(key_sa, config, "critic", obs_dim + action_dim, config.repr_dim),
+            "g_encoder": init_network(key_g, config, "critic", obs_dim, config.repr_dim),
         }
     return {"q": init_q(key_sa, config, obs_dim, action_dim)}
 
 
-def init_q(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -> list[Params]:
-    """One MLP Q: concat(s, a, g) -> R, the monolithic critic and each of SAC's twin Q functions."""
-    return init_mlp(key, [2 * obs_dim + action_dim, *config.hidden, 1])
+def init_q(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -> list[Params] | Params:
+    """One network Q: concat(s, a, g) -> R, the monolithic critic and each of SAC's twin Q functions."""
+    return init_network(key, config, "critic", 2 * obs_dim + action_dim, 1)
 
 
-def q_value(layers: list[Params], state, action, goal) -> jax.Array:
-    """Q(s_i, a_i, g_i) of one MLP Q. (B,)."""
-    return mlp(layers, jnp.concatenate([state, action, goal], axis=-1))[:, 0]
+def q_value(q: list[Params] | Params, state, action, goal) -> jax.Array:
+    """Q(s_i, a_i, g_i) of one network Q. (B,)."""
+    return network(q, jnp.concatenate([state, action, goal], axis=-1))[:, 0]
 
 
 def critic_logits(params: Params, state, action, goal) -> jax.Array:
@@ -190,9 +258,9 @@ def critic_logits(params: Params, state, action, goal) -> jax.Array:
         pairs = jnp.concatenate(
             [jnp.broadcast_to(sa[:, None], (batch, batch, sa.shape[-1])),
              jnp.broadcast_to(goal[None, :], (batch, batch, goal.shape[-1]))], axis=-1)
-        return mlp(params["q"], pairs)[..., 0]
-    sa_repr = mlp(params["sa_encoder"], sa)  # (B, d)
-    g_repr = mlp(params["g_encoder"], goal)  # (B, d)
+        return network(params["q"], pairs)[..., 0]
+    sa_repr = network(params["sa_encoder"], sa)  # (B, d)
+    g_repr = network(params["g_encoder"], goal)  # (B, d)
     return sa_repr @ g_repr.T  # logits[i, j] = φ(s_i, a_i)·ψ(g_j)
 
 
@@ -201,16 +269,16 @@ def critic_value(params: Params, state, action, goal) -> jax.Array:
     if "q" in params:
         return q_value(params["q"], state, action, goal)
     sa = jnp.concatenate([state, action], axis=-1)
-    return jnp.sum(mlp(params["sa_encoder"], sa) * mlp(params["g_encoder"], goal), axis=-1)
+    return jnp.sum(network(params["sa_encoder"], sa) * network(params["g_encoder"], goal), axis=-1)
 
 
 def init_policy(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -> Params:
-    """π(a | s, g): MLP on concat(s, g) with ReLU after every hidden layer, then a tanh-Gaussian head;
+    """π(a | s, g): a torso on concat(s, g), activated after every hidden layer, then a tanh-Gaussian head;
     LeCun-uniform weights, zero biases (SPEC §4)."""
     key_torso, key_mean, key_std = jax.random.split(key, 3)
-    width = config.hidden[-1]
+    width = config.hidden[0] if config.blocks > 0 else config.hidden[-1]
     return {
-        "torso": init_mlp(key_torso, [2 * obs_dim, *config.hidden], lecun_uniform),
+        "torso": init_network(key_torso, config, "actor", 2 * obs_dim, None, lecun_uniform),
         "mean": init_mlp(key_mean, [width, action_dim], lecun_uniform),
         "std": init_mlp(key_std, [width, action_dim], lecun_uniform),
     }
@@ -218,7 +286,7 @@ def init_policy(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -
 
 def policy_gaussian(params: Params, state, goal) -> tuple[jax.Array, jax.Array]:
     """Mean and std of the pre-tanh Gaussian: mean soft-clipped to ±10, std = softplus + 1e-6."""
-    h = mlp(params["torso"], jnp.concatenate([state, goal], axis=-1), activate_final=True)
+    h = network(params["torso"], jnp.concatenate([state, goal], axis=-1), activate_final=True)
     mean = 10.0 * jnp.tanh(mlp(params["mean"], h) / 10.0)
     std = jax.nn.softplus(mlp(params["std"], h)) + 1e-6
     return mean, std

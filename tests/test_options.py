@@ -1,0 +1,224 @@
+"""The network options that are not the paper's (``Config`` layer_norm, blocks): each does what its help string
+says, and with all of them off the networks and losses are the paper's."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import sgcrl_mini as sm
+
+KEY = jax.random.key(0)
+
+
+def small_config(**overrides):
+    return sm.make_config("paper", **{"hidden": (32, 32), "repr_dim": 8, "batch_size": 16, **overrides})
+
+
+def random_batch(batch_size=16, obs_dim=2, seed=0, scale=11.0):
+    rng = np.random.default_rng(seed)
+    arrays = [rng.uniform(0, scale, (batch_size, obs_dim)), rng.uniform(-1, 1, (batch_size, 2)),
+              rng.uniform(0, scale, (batch_size, obs_dim)), rng.uniform(0, scale, (batch_size, obs_dim))]
+    return sm.Batch(*(jnp.asarray(a, jnp.float32) for a in arrays))
+
+
+# -------------------------------------------------------------------------------------------- all off
+
+
+def reference_mlp_params(key, sizes, init):
+    keys = jax.random.split(key, len(sizes) - 1)
+    return [{"w": init(k, n_in, n_out), "b": jnp.zeros(n_out)} for k, n_in, n_out in zip(keys, sizes, sizes[1:])]
+
+
+def reference_mlp(layers, x, activate_final=False):
+    for i, layer in enumerate(layers):
+        x = x @ layer["w"] + layer["b"]
+        if i < len(layers) - 1 or activate_final:
+            x = jax.nn.relu(x)
+    return x
+
+
+def reference_params(key, config, obs_dim, action_dim):
+    """The critic and policy params as the code before the options made them (init_train_state's key splits)."""
+    key_critic, key_policy = jax.random.split(key)
+    key_sa, key_g = jax.random.split(key_critic)
+    hidden = list(config.hidden)
+    critic = {"sa_encoder": reference_mlp_params(key_sa, [obs_dim + action_dim, *hidden, config.repr_dim],
+                                                 sm.glorot_uniform),
+              "g_encoder": reference_mlp_params(key_g, [obs_dim, *hidden, config.repr_dim], sm.glorot_uniform)}
+    key_torso, key_mean, key_std = jax.random.split(key_policy, 3)
+    policy = {"torso": reference_mlp_params(key_torso, [2 * obs_dim, *hidden], sm.lecun_uniform),
+              "mean": reference_mlp_params(key_mean, [hidden[-1], action_dim], sm.lecun_uniform),
+              "std": reference_mlp_params(key_std, [hidden[-1], action_dim], sm.lecun_uniform)}
+    return critic, policy
+
+
+def reference_critic_loss(critic, batch, config):
+    sa = reference_mlp(critic["sa_encoder"], jnp.concatenate([batch.state, batch.action], axis=-1))
+    logits = sa @ reference_mlp(critic["g_encoder"], batch.future_state).T
+    logsumexp = jax.nn.logsumexp(logits, axis=1)
+    return jnp.mean(-jnp.diag(logits) + logsumexp + config.logsumexp_coef * logsumexp**2)
+
+
+def reference_actor_loss(policy, critic, batch, key):
+    """α = 0 ('entropy off'), mixed goals: the released actor loss."""
+    states = jnp.concatenate([batch.state, batch.state])
+    goals = jnp.concatenate([batch.future_state, jnp.roll(batch.future_state, 1, axis=0)])
+    h = reference_mlp(policy["torso"], jnp.concatenate([states, goals], axis=-1), activate_final=True)
+    mean = 10.0 * jnp.tanh(reference_mlp(policy["mean"], h) / 10.0)
+    std = jax.nn.softplus(reference_mlp(policy["std"], h)) + 1e-6
+    actions = jnp.tanh(mean + std * jax.random.normal(key, mean.shape, mean.dtype))
+    sa = reference_mlp(critic["sa_encoder"], jnp.concatenate([states, actions], axis=-1))
+    return jnp.mean(0.0 - jnp.sum(sa * reference_mlp(critic["g_encoder"], goals), axis=-1))
+
+
+def test_all_options_off_give_the_parameter_pytree_of_the_plain_networks():
+    config = small_config()
+    state = sm.init_train_state(KEY, config, 2, 2)
+    for ours, reference in zip((state.critic_params, state.policy_params), reference_params(KEY, config, 2, 2)):
+        assert jax.tree.structure(ours) == jax.tree.structure(reference)
+        for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(reference)):
+            assert np.array_equal(a, b)
+
+
+def test_all_options_off_give_one_updates_losses_and_gradients_bit_for_bit():
+    config = small_config()
+    state = sm.init_train_state(KEY, config, 2, 2)
+    batch = random_batch()
+    critic, policy = reference_params(KEY, config, 2, 2)
+    _, metrics = sm.update(state, batch, KEY, config)
+    assert float(metrics["critic_loss"]) == float(reference_critic_loss(critic, batch, config))
+    assert float(metrics["actor_loss"]) == float(reference_actor_loss(policy, critic, batch, KEY))
+    ours = jax.grad(lambda p: sm.critic_loss(p, batch, config)[0])(state.critic_params)
+    for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(jax.grad(reference_critic_loss)(critic, batch, config))):
+        assert np.array_equal(a, b)
+
+
+# -------------------------------------------------------------------------------------------- layer_norm
+
+
+def test_layer_norm_gives_each_row_zero_mean_and_unit_variance():
+    x = jax.random.normal(KEY, (5, 32)) * 7.0 + 3.0
+    normalised = np.asarray(sm.layer_norm(x))
+    assert np.allclose(normalised.mean(axis=1), 0, atol=1e-5)
+    assert np.allclose(normalised.var(axis=1), 1, atol=1e-4)
+
+
+def test_layer_norm_comes_before_every_hidden_relu_and_not_after_the_output():
+    layers = sm.init_mlp(KEY, [3, 8, 8, 4], normalise=True)
+    x = np.asarray(jax.random.normal(jax.random.key(1), (6, 3)), np.float64)
+
+    def standardise(h):  # by hand: zero mean, unit variance per row
+        return (h - h.mean(axis=1, keepdims=True)) / np.sqrt(h.var(axis=1, keepdims=True) + 1e-6)
+
+    w = [np.asarray(layer["w"], np.float64) for layer in layers]  # biases are 0 at init
+    h = np.maximum(standardise(x @ w[0]), 0)
+    h = np.maximum(standardise(h @ w[1]), 0)
+    expected = h @ w[2]
+    assert np.allclose(sm.mlp(layers, jnp.asarray(x, jnp.float32)), expected, atol=1e-4)
+    assert ["layer_norm" in layer for layer in layers] == [True, True, False]
+
+
+@pytest.mark.parametrize("part,critic_normalised,actor_normalised",
+                         [("none", False, False), ("critic", True, False), ("actor", False, True),
+                          ("both", True, True)])
+def test_layer_norm_goes_into_the_networks_it_names(part, critic_normalised, actor_normalised):
+    config = small_config(layer_norm=part)
+    state = sm.init_train_state(KEY, config, 2, 2)
+    critic, policy = state.critic_params, state.policy_params
+    for encoder in ("sa_encoder", "g_encoder"):
+        assert ["layer_norm" in layer for layer in critic[encoder]] == [critic_normalised] * 2 + [False]
+    # The torso's last layer is hidden too (the heads are the policy's outputs); the heads are never normalised.
+    assert ["layer_norm" in layer for layer in policy["torso"]] == [actor_normalised] * 2
+    assert not any("layer_norm" in layer for layer in policy["mean"] + policy["std"])
+
+
+def test_layer_norm_reaches_the_monolithic_q():
+    params = sm.init_critic(KEY, small_config(critic="monolithic", layer_norm="critic"), 2, 2)
+    assert ["layer_norm" in layer for layer in params["q"]] == [True, True, False]
+
+
+# -------------------------------------------------------------------------------------------- blocks
+
+
+def count(tree):
+    return sum(leaf.size for leaf in jax.tree.leaves(tree))
+
+
+def test_blocks_give_the_residual_networks_their_parameter_count():
+    blocks, width, config = 2, 16, small_config(blocks=2, hidden=(16, 99))  # width is hidden[0]
+    state = sm.init_train_state(KEY, config, 2, 2)
+    residual = blocks * 4 * (width * width + width)
+    assert count(state.critic_params["sa_encoder"]) == (4 * width + width) + residual + (width * 8 + 8)
+    assert count(state.critic_params["g_encoder"]) == (2 * width + width) + residual + (width * 8 + 8)
+    assert count(state.policy_params["torso"]) == (4 * width + width) + residual  # no output layer: the heads
+    assert count(state.policy_params["mean"]) == width * 2 + 2
+
+
+def test_a_residual_block_is_four_normalised_swish_layers_around_a_skip():
+    params = sm.init_residual(KEY, 3, 8, 1, 4)
+    x = jax.random.normal(jax.random.key(1), (6, 3))
+
+    def layer(layer, h):
+        return jax.nn.swish(sm.layer_norm(h @ layer["w"] + layer["b"]))
+
+    h = layer(params["input"], x)
+    skip = h
+    for block_layer in params["blocks"][0]:
+        h = layer(block_layer, h)
+    expected = (h + skip) @ params["output"]["w"] + params["output"]["b"]
+    assert np.allclose(sm.network(params, x), expected, atol=1e-5)
+
+
+def test_a_block_with_zero_weights_is_the_identity_through_its_skip():
+    params = sm.init_residual(KEY, 3, 8, 2, 4)
+    x = jax.random.normal(jax.random.key(1), (6, 3))
+    zeroed = {**params, "blocks": [params["blocks"][0], jax.tree.map(jnp.zeros_like, params["blocks"][1])]}
+    one_block = {**params, "blocks": params["blocks"][:1]}
+    assert np.allclose(sm.network(zeroed, x), sm.network(one_block, x), atol=1e-6)
+    assert not np.allclose(sm.network(params, x), sm.network(one_block, x), atol=1e-3)
+
+
+def test_blocks_reach_the_monolithic_q():
+    params = sm.init_critic(KEY, small_config(critic="monolithic", blocks=1), 2, 2)
+    assert set(params["q"]) == {"input", "blocks", "output"} and params["q"]["output"]["w"].shape == (32, 1)
+
+
+# -------------------------------------------------------------------------------------------- training, config
+
+
+@pytest.mark.parametrize("options", [{"layer_norm": "both"}, {"blocks": 1},
+                                     {"critic": "monolithic", "layer_norm": "critic"}],
+                         ids=lambda options: ",".join(f"{k}={v}" for k, v in options.items()))
+def test_updates_with_each_option_drive_the_critic_loss_down(options):
+    config = small_config(**options)
+    state = sm.init_train_state(KEY, config, 2, 2)
+    batch = random_batch()
+    first = float(sm.critic_loss(state.critic_params, batch, config)[0])
+    step = jax.jit(sm.update, static_argnames="config")
+    for _ in range(150):
+        state, metrics = step(state, batch, KEY, config)
+    last = float(sm.critic_loss(state.critic_params, batch, config)[0])
+    assert math.isfinite(float(metrics["actor_loss"])) and last < first - 0.2, (first, last)
+
+
+@pytest.mark.parametrize("overrides,message", [
+    ({"layer_norm": "encoders"}, "layer_norm must be one of none, critic, actor, both"),
+    ({"blocks": -1}, "blocks must be a non-negative integer"),
+    ({"blocks": True}, "blocks must be a non-negative integer"),
+    ({"blocks": 2, "layer_norm": "critic"}, "layer_norm must be none when blocks > 0"),
+    ({"algo": "sac", "blocks": 1}, "blocks shape SGCRL's contrastive critic"),
+])
+def test_option_validation_names_the_field_and_its_values(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        sm.make_config("paper", **overrides)
+
+
+def test_the_options_are_off_in_every_preset_and_round_trip_through_json():
+    for preset in sm.PRESETS:
+        config = sm.make_config(preset)
+        assert (config.layer_norm, config.blocks) == ("none", 0)
+    config = small_config(layer_norm="actor", blocks=0)
+    assert sm.Config.from_json(config.to_json()) == config
