@@ -27,11 +27,14 @@ ENTROPY_MODES = ("off", "adaptive", "fixed")
 BATCH_MODES = ("iid", "episodes")
 ALGOS = ("sgcrl", "sac", "sac-her")
 LAYER_NORM_PARTS = ("none", "critic", "actor", "both")
+ENERGIES = ("dot", "neg-l2")
+INFONCE_DIRECTIONS = ("forward", "backward", "symmetric")
 # The fields that take one of a few values, and those values.
 CHOICES = {"algo": ALGOS, "explore": EXPLORE_MODES, "actor_goals": ACTOR_GOALS, "critic": CRITICS,
-           "entropy": ENTROPY_MODES, "batches": BATCH_MODES, "layer_norm": LAYER_NORM_PARTS}
+           "entropy": ENTROPY_MODES, "batches": BATCH_MODES, "layer_norm": LAYER_NORM_PARTS, "energy": ENERGIES,
+           "infonce": INFONCE_DIRECTIONS}
 # The options of SGCRL's critic and networks that are not the paper's, each with the value that leaves it off.
-SGCRL_OPTIONS_OFF = {"layer_norm": "none", "blocks": 0}
+SGCRL_OPTIONS_OFF = {"repr_norm": False, "layer_norm": "none", "energy": "dot", "infonce": "forward", "blocks": 0}
 
 
 @dataclass(frozen=True)
@@ -64,9 +67,21 @@ class Config:
     hidden: tuple[int, ...] = _param((256, 256), "Hidden layer sizes of φ, ψ and the policy.")
     repr_dim: int = _param(64, "Dimension of the representations φ(s,a) and ψ(g).")
     logsumexp_coef: float = _param(0.01, "Weight of the logsumexp² regulariser in the critic loss.")
+    repr_norm: bool = _param(False, "Bound the critic as the release's repr_norm + repr_norm_temp switches do: "
+                                    "φ(s,a) and ψ(g) each divided by its l2 norm, then φ by exp(s), s one learned "
+                                    "log-temperature starting at 0, so that the logits start in [-1, 1]. Inner "
+                                    "critic only.")
     layer_norm: str = _param("none", "LayerNorm without learned gain or bias between each hidden Dense layer and "
                                      "its ReLU (Dense, LayerNorm, activation, as JaxGCRL's use_ln), in the "
                                      "'critic' (φ and ψ, or the monolithic Q), the 'actor', 'both' or 'none'.")
+    energy: str = _param("dot", "Critic logits f(s,a,g): 'dot' = φ(s,a)·ψ(g) (the release's); 'neg-l2' = "
+                                "-‖φ(s,a) - ψ(g)‖₂ (JaxGCRL's 'norm' energy, the choice of Wang et al. 2025). "
+                                "Inner critic only.")
+    infonce: str = _param("forward", "Direction of the InfoNCE softmax over the B×B logits, and of the "
+                                     "logsumexp² regulariser: 'forward' = over the goals of each (s,a) row (the "
+                                     "release's); 'backward' = over the (s,a) rows of each goal (Bastankhah et al. "
+                                     "2025); 'symmetric' = the mean of the two losses (as JaxGCRL's sym_infonce, "
+                                     "which sums them).")
     blocks: int = _param(0, "Residual depth of Wang et al. 2025 ('1000 Layer Networks'): N > 0 makes φ, ψ (or the "
                             "monolithic Q) and the policy torso Dense(width), LayerNorm, Swish, then N blocks of "
                             "4 × (Dense, LayerNorm, Swish) with a skip around each (then the output layer), with "
@@ -112,10 +127,15 @@ class Config:
             raise ValueError(f"warmup_steps must be >= 0; got {self.warmup_steps!r}")
         if not isinstance(self.actor_lag, int) or not 0 <= self.actor_lag < self.num_envs:
             raise ValueError(f"actor_lag must be an integer in [0, num_envs); got {self.actor_lag!r}")
+        if not isinstance(self.repr_norm, bool):  # a ValueError as every config error, which the CLI reports
+            raise ValueError(f"repr_norm must be true or false; got {self.repr_norm!r}")  # noqa: TRY004
         if isinstance(self.blocks, bool) or not isinstance(self.blocks, int) or self.blocks < 0:
             raise ValueError(f"blocks must be a non-negative integer; got {self.blocks!r}")
         if self.blocks > 0 and self.layer_norm != "none":
             raise ValueError("layer_norm must be none when blocks > 0: the residual networks normalise every layer")
+        if self.critic == "monolithic" and (self.repr_norm or self.energy != "dot"):
+            raise ValueError("repr_norm and energy act on the representations φ(s,a) and ψ(g) of the inner critic; "
+                             "the monolithic critic has none (use repr_norm false and energy dot)")
         changed = [name for name, off in SGCRL_OPTIONS_OFF.items() if getattr(self, name) != off]
         if self.algo != "sgcrl" and changed:
             raise ValueError(f"{', '.join(changed)} shape SGCRL's contrastive critic and networks; algo {self.algo} "

@@ -5,8 +5,9 @@ Read next to the paper (``single_goal_crl.tex``). The sections follow it:
 1. ``Config``: the hyperparameters of ``tab:hyperparameters``, and the presets (in ``config.py``).
 2. The episode buffer and geometric future goals (§Contrastive RL: "sampling a future state s_f = s_{t+Δ}").
 3. The critic: the inner product φ(s, a)·ψ(g), and the monolithic Q(s, a, g) ablation (``fig:monolithic``);
-   options, all off by default, normalise it (layer_norm) or deepen it (blocks).
-4. The critic loss, Eq. ``eq:critic-loss``: InfoNCE over the B×B logits plus 0.01·logsumexp².
+   options, all off by default, bound it (repr_norm, layer_norm, energy) or deepen it (blocks).
+4. The critic loss, Eq. ``eq:critic-loss``: InfoNCE over the B×B logits plus 0.01·logsumexp² (option infonce:
+   its direction).
 5. The actor and its loss, Eq. ``eq:actor-loss``.
 6. One pure, jitted update of ``(state, batch, key)``; K of them fused with ``lax.scan``.
    6b. The baselines of ``fig:baselines``: SAC on the sparse success reward, and SAC + HER.
@@ -230,13 +231,17 @@ def init_network(key: jax.Array, config: Config, part: str, in_dim: int, out_dim
 
 
 def init_critic(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -> Params:
-    """φ: (s, a) -> R^d and ψ: g -> R^d (inner), or Q: (s, a, g) -> R (monolithic); Glorot init."""
+    """φ: (s, a) -> R^d and ψ: g -> R^d (inner), or Q: (s, a, g) -> R (monolithic); Glorot init. With
+    ``repr_norm``, also the log-temperature s of the release's ``repr_norm_temp``."""
     key_sa, key_g = jax.random.split(key)
     if config.critic == "inner":
-        return {
+        params = {
             "sa_encoder": init_network(key_sa, config, "critic", obs_dim + action_dim, config.repr_dim),
             "g_encoder": init_network(key_g, config, "critic", obs_dim, config.repr_dim),
         }
+        if config.repr_norm:
+            params["log_temperature"] = jnp.zeros(())  # s = 0: the logits start as cosines, in [-1, 1]
+        return params
     return {"q": init_q(key_sa, config, obs_dim, action_dim)}
 
 
@@ -250,26 +255,45 @@ def q_value(q: list[Params] | Params, state, action, goal) -> jax.Array:
     return network(q, jnp.concatenate([state, action, goal], axis=-1))[:, 0]
 
 
-def critic_logits(params: Params, state, action, goal) -> jax.Array:
-    """``logits[i, j] = f(s_i, a_i, g_j)`` for every row i and goal j. (B, B)."""
-    sa = jnp.concatenate([state, action], axis=-1)
+def representations(params: Params, state, action, goal) -> tuple[jax.Array, jax.Array]:
+    """φ(s_i, a_i) and ψ(g_i) of the inner critic, each (B, d). With ``repr_norm`` (the release's networks.py,
+    ``repr_norm`` and ``repr_norm_temp``) both are unit vectors, and φ is then divided by exp(s)."""
+    sa_repr = network(params["sa_encoder"], jnp.concatenate([state, action], axis=-1))
+    g_repr = network(params["g_encoder"], goal)
+    if "log_temperature" in params:
+        sa_repr = sa_repr / jnp.linalg.norm(sa_repr, axis=-1, keepdims=True) / jnp.exp(params["log_temperature"])
+        g_repr = g_repr / jnp.linalg.norm(g_repr, axis=-1, keepdims=True)
+    return sa_repr, g_repr
+
+
+def l2_distance(x: jax.Array, y: jax.Array) -> jax.Array:
+    """‖x - y‖₂ over the last axis. The 1e-6 under the root (as JaxGCRL's) keeps the gradient finite at x = y."""
+    return jnp.sqrt(jnp.sum((x - y) ** 2, axis=-1) + 1e-6)
+
+
+def critic_logits(params: Params, state, action, goal, energy: str = "dot") -> jax.Array:
+    """``logits[i, j] = f(s_i, a_i, g_j)`` for every row i and goal j, ``energy`` as ``Config.energy``. (B, B)."""
     if "q" in params:  # monolithic: B² forward rows (why the paper dropped to B = 32 for it)
+        sa = jnp.concatenate([state, action], axis=-1)
         batch = state.shape[0]
         pairs = jnp.concatenate(
             [jnp.broadcast_to(sa[:, None], (batch, batch, sa.shape[-1])),
              jnp.broadcast_to(goal[None, :], (batch, batch, goal.shape[-1]))], axis=-1)
         return network(params["q"], pairs)[..., 0]
-    sa_repr = network(params["sa_encoder"], sa)  # (B, d)
-    g_repr = network(params["g_encoder"], goal)  # (B, d)
+    sa_repr, g_repr = representations(params, state, action, goal)  # (B, d) each
+    if energy == "neg-l2":
+        return -l2_distance(sa_repr[:, None], g_repr[None, :])  # logits[i, j] = -‖φ(s_i, a_i) - ψ(g_j)‖
     return sa_repr @ g_repr.T  # logits[i, j] = φ(s_i, a_i)·ψ(g_j)
 
 
-def critic_value(params: Params, state, action, goal) -> jax.Array:
+def critic_value(params: Params, state, action, goal, energy: str = "dot") -> jax.Array:
     """The diagonal ``f(s_i, a_i, g_i)`` alone, without the B×B matrix. (B,)."""
     if "q" in params:
         return q_value(params["q"], state, action, goal)
-    sa = jnp.concatenate([state, action], axis=-1)
-    return jnp.sum(network(params["sa_encoder"], sa) * network(params["g_encoder"], goal), axis=-1)
+    sa_repr, g_repr = representations(params, state, action, goal)
+    if energy == "neg-l2":
+        return -l2_distance(sa_repr, g_repr)
+    return jnp.sum(sa_repr * g_repr, axis=-1)
 
 
 def init_policy(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -> Params:
@@ -312,12 +336,20 @@ def greedy_action(params: Params, state, goal) -> jax.Array:
 # 4. The critic loss, Eq. (eq:critic-loss)
 
 
+# The axes of the B×B logits that InfoNCE normalises over (``Config.infonce``): axis 1 = over the goals of each
+# (s, a) row, as the release; axis 0 = over the (s, a) rows of each goal; 'symmetric' averages the two losses.
+INFONCE_AXES = {"forward": (1,), "backward": (0,), "symmetric": (1, 0)}
+
+
 def critic_loss(critic_params: Params, batch: Batch, config: Config) -> tuple[jax.Array, dict]:
-    """mean_i [ -L_ii + LSE_i + 0.01·LSE_i² ] with LSE_i = logsumexp_j L_ij over goals (SPEC §5)."""
-    logits = critic_logits(critic_params, batch.state, batch.action, batch.future_state)  # (B, B)
-    logsumexp = jax.nn.logsumexp(logits, axis=1)  # (B,): over goals, for each (s, a) row
+    """mean_i [ -L_ii + LSE_i + 0.01·LSE_i² ] with LSE_i = logsumexp_j L_ij over goals (SPEC §5); or with LSE over
+    the other axis, or the mean of both losses, as ``config.infonce`` says."""
+    logits = critic_logits(critic_params, batch.state, batch.action, batch.future_state, config.energy)  # (B, B)
+    logsumexps = [jax.nn.logsumexp(logits, axis=axis) for axis in INFONCE_AXES[config.infonce]]  # (B,) each
     positives = jnp.diag(logits)
-    loss = jnp.mean(-positives + logsumexp + config.logsumexp_coef * logsumexp**2)
+    # One loss per direction; 'symmetric' is the mean of the two.
+    loss = jnp.mean(jnp.stack([jnp.mean(-positives + logsumexp + config.logsumexp_coef * logsumexp**2)
+                               for logsumexp in logsumexps]))
     batch_size = logits.shape[0]
     identity = jnp.eye(batch_size)
     metrics = {
@@ -326,7 +358,7 @@ def critic_loss(critic_params: Params, batch: Batch, config: Config) -> tuple[ja
         "binary_accuracy": jnp.mean((logits > 0) == identity),
         "logits_pos": jnp.mean(positives),
         "logits_neg": jnp.sum(logits * (1 - identity)) / (batch_size * (batch_size - 1)),
-        "logsumexp": jnp.mean(logsumexp**2),
+        "logsumexp": jnp.mean(jnp.stack([jnp.mean(logsumexp**2) for logsumexp in logsumexps])),
     }
     return loss, metrics
 
@@ -355,7 +387,7 @@ def actor_loss(policy_params: Params, critic_params: Params, log_alpha: jax.Arra
     Only the diagonal of the critic is needed: each row is scored against its own goal."""
     states, goals = actor_goals(batch, config)
     actions, log_prob = sample_action(policy_params, states, goals, key)
-    values = critic_value(critic_params, states, actions, goals)
+    values = critic_value(critic_params, states, actions, goals, config.energy)
     alpha = 0.0 if config.entropy == "off" else jnp.exp(log_alpha)
     loss = jnp.mean(alpha * log_prob - values)
     return loss, {"actor_loss": loss, **policy_metrics(policy_params, states, goals, log_prob)}

@@ -1,5 +1,5 @@
-"""The network options that are not the paper's (``Config`` layer_norm, blocks): each does what its help string
-says, and with all of them off the networks and losses are the paper's."""
+"""The critic and network options that are not the paper's (``Config`` repr_norm, layer_norm, energy, infonce,
+blocks): each does what its help string says, and with all of them off the networks and losses are the paper's."""
 
 import math
 
@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import rundir
 import sgcrl_mini as sm
 
 KEY = jax.random.key(0)
@@ -22,6 +23,12 @@ def random_batch(batch_size=16, obs_dim=2, seed=0, scale=11.0):
     arrays = [rng.uniform(0, scale, (batch_size, obs_dim)), rng.uniform(-1, 1, (batch_size, 2)),
               rng.uniform(0, scale, (batch_size, obs_dim)), rng.uniform(0, scale, (batch_size, obs_dim))]
     return sm.Batch(*(jnp.asarray(a, jnp.float32) for a in arrays))
+
+
+def encoded(params, batch):
+    """φ(s_i, a_i) and ψ(g_i) of the inner critic, straight from its two networks (before any repr_norm)."""
+    sa = sm.network(params["sa_encoder"], jnp.concatenate([batch.state, batch.action], -1))
+    return np.asarray(sa, np.float64), np.asarray(sm.network(params["g_encoder"], batch.future_state), np.float64)
 
 
 # -------------------------------------------------------------------------------------------- all off
@@ -96,6 +103,55 @@ def test_all_options_off_give_one_updates_losses_and_gradients_bit_for_bit():
         assert np.array_equal(a, b)
 
 
+# -------------------------------------------------------------------------------------------- repr_norm
+
+
+def test_repr_norm_logits_at_init_are_the_cosines_of_phi_and_psi():
+    config = small_config(repr_norm=True)
+    params = sm.init_critic(KEY, config, 2, 2)
+    batch = random_batch()
+    logits = np.asarray(sm.critic_logits(params, batch.state, batch.action, batch.future_state))
+    sa, g = encoded(params, batch)
+    cosines = (sa @ g.T) / np.outer(np.linalg.norm(sa, axis=1), np.linalg.norm(g, axis=1))
+    assert np.allclose(logits, cosines, atol=1e-6)
+    assert np.abs(logits).max() <= 1 + 1e-6 and np.ptp(logits) > 0.1
+    diag = sm.critic_value(params, batch.state, batch.action, batch.future_state)
+    assert np.allclose(diag, np.diag(logits), atol=1e-6)
+
+
+def test_repr_norm_divides_the_logits_by_the_learned_temperature():
+    config = small_config(repr_norm=True)
+    params = sm.init_critic(KEY, config, 2, 2)
+    batch = random_batch()
+    at_one = sm.critic_logits(params, batch.state, batch.action, batch.future_state)
+    params["log_temperature"] = jnp.log(jnp.float32(0.1))
+    assert np.allclose(sm.critic_logits(params, batch.state, batch.action, batch.future_state), 10 * at_one,
+                       atol=1e-5)
+
+
+def test_repr_norm_temperature_is_a_critic_param_that_the_critic_optimiser_trains():
+    assert "log_temperature" not in sm.init_critic(KEY, small_config(), 2, 2)
+    config = small_config(repr_norm=True)
+    state = sm.init_train_state(KEY, config, 2, 2)
+    assert float(state.critic_params["log_temperature"]) == 0.0
+    grads = jax.grad(lambda p: sm.critic_loss(p, random_batch(), config)[0])(state.critic_params)
+    assert abs(float(grads["log_temperature"])) > 1e-3
+    new_state, _ = sm.update(state, random_batch(), KEY, config)
+    assert float(new_state.critic_params["log_temperature"]) != 0.0
+
+
+def test_a_checkpoint_with_repr_norm_keeps_the_temperature(tmp_path):
+    config = small_config(repr_norm=True)
+    state = sm.init_train_state(KEY, config, 2, 2)
+    state = state._replace(critic_params={**state.critic_params, "log_temperature": jnp.float32(0.25)})
+    rundir.save_checkpoint(tmp_path, {"train_state": state}, {})
+    template = sm.init_train_state(jax.random.key(1), config, 2, 2)
+    restored, _ = rundir.load_checkpoint(tmp_path, {"train_state": template})
+    assert float(restored["train_state"].critic_params["log_temperature"]) == 0.25
+    with np.load(tmp_path / "checkpoint.npz", allow_pickle=False) as data:
+        assert "['train_state'].critic_params['log_temperature']" in data.files
+
+
 # -------------------------------------------------------------------------------------------- layer_norm
 
 
@@ -138,6 +194,71 @@ def test_layer_norm_goes_into_the_networks_it_names(part, critic_normalised, act
 def test_layer_norm_reaches_the_monolithic_q():
     params = sm.init_critic(KEY, small_config(critic="monolithic", layer_norm="critic"), 2, 2)
     assert ["layer_norm" in layer for layer in params["q"]] == [True, True, False]
+
+
+# -------------------------------------------------------------------------------------------- energy
+
+
+def test_neg_l2_logits_are_minus_the_distance_of_phi_and_psi():
+    config = small_config(energy="neg-l2")
+    params = sm.init_critic(KEY, config, 2, 2)
+    batch = random_batch()
+    logits = np.asarray(sm.critic_logits(params, batch.state, batch.action, batch.future_state, "neg-l2"))
+    sa, g = encoded(params, batch)
+    distances = np.linalg.norm(sa[:, None, :] - g[None, :, :], axis=-1)
+    assert np.allclose(logits, -distances, atol=1e-5) and distances.min() > 0.1
+    diag = sm.critic_value(params, batch.state, batch.action, batch.future_state, "neg-l2")
+    assert np.allclose(diag, np.diag(logits), atol=1e-5)
+
+
+def test_the_critic_loss_and_the_actor_score_with_the_configured_energy():
+    config = small_config(energy="neg-l2")
+    params = sm.init_critic(KEY, config, 2, 2)
+    batch = random_batch()
+    _, metrics = sm.critic_loss(params, batch, config)
+    logits = sm.critic_logits(params, batch.state, batch.action, batch.future_state, "neg-l2")
+    assert float(metrics["logits_pos"]) == pytest.approx(float(jnp.mean(jnp.diag(logits))), rel=1e-6)
+    policy = sm.init_policy(KEY, config, 2, 2)
+    loss, _ = sm.actor_loss(policy, params, jnp.zeros(()), batch, KEY, config)
+    states, goals = sm.actor_goals(batch, config)
+    actions, _ = sm.sample_action(policy, states, goals, KEY)
+    values = sm.critic_value(params, states, actions, goals, "neg-l2")
+    assert float(loss) == pytest.approx(-float(jnp.mean(values)), rel=1e-6) and float(loss) > 0
+
+
+# -------------------------------------------------------------------------------------------- infonce
+
+
+def numpy_forward_infonce(logits, coef=0.01):
+    """mean_i [ -L_ii + LSE_i + c·LSE_i² ], LSE_i over row i: the release's loss, by hand."""
+    lse = np.log(np.exp(logits).sum(axis=1))
+    return np.mean(-np.diag(logits) + lse + coef * lse**2), np.mean(lse**2)
+
+
+@pytest.mark.parametrize("energy", ["dot", "neg-l2"])
+def test_backward_infonce_is_the_forward_loss_of_the_transposed_logits(energy):
+    config = small_config(infonce="backward", energy=energy)
+    params = sm.init_critic(KEY, config, 2, 2)
+    batch = random_batch()
+    loss, metrics = sm.critic_loss(params, batch, config)
+    logits = np.asarray(sm.critic_logits(params, batch.state, batch.action, batch.future_state, energy), np.float64)
+    expected_loss, expected_square = numpy_forward_infonce(logits.T)
+    assert float(loss) == pytest.approx(expected_loss, rel=1e-5)
+    assert float(metrics["logsumexp"]) == pytest.approx(expected_square, rel=1e-5)
+    assert abs(expected_loss - numpy_forward_infonce(logits)[0]) > 1e-3  # the two directions differ here
+    assert float(metrics["categorical_accuracy"]) == np.mean(logits.argmax(1) == np.arange(16))  # still by row
+
+
+def test_symmetric_infonce_is_the_mean_of_the_forward_and_backward_losses():
+    config = small_config(infonce="symmetric")
+    params = sm.init_critic(KEY, config, 2, 2)
+    batch = random_batch()
+    loss, metrics = sm.critic_loss(params, batch, config)
+    logits = np.asarray(sm.critic_logits(params, batch.state, batch.action, batch.future_state), np.float64)
+    (forward, forward_square), (backward, backward_square) = numpy_forward_infonce(logits), \
+        numpy_forward_infonce(logits.T)
+    assert float(loss) == pytest.approx((forward + backward) / 2, rel=1e-5)
+    assert float(metrics["logsumexp"]) == pytest.approx((forward_square + backward_square) / 2, rel=1e-5)
 
 
 # -------------------------------------------------------------------------------------------- blocks
@@ -189,7 +310,8 @@ def test_blocks_reach_the_monolithic_q():
 # -------------------------------------------------------------------------------------------- training, config
 
 
-@pytest.mark.parametrize("options", [{"layer_norm": "both"}, {"blocks": 1},
+@pytest.mark.parametrize("options", [{"repr_norm": True}, {"layer_norm": "both"}, {"energy": "neg-l2"},
+                                     {"infonce": "backward"}, {"infonce": "symmetric"}, {"blocks": 1},
                                      {"critic": "monolithic", "layer_norm": "critic"}],
                          ids=lambda options: ",".join(f"{k}={v}" for k, v in options.items()))
 def test_updates_with_each_option_drive_the_critic_loss_down(options):
@@ -206,10 +328,15 @@ def test_updates_with_each_option_drive_the_critic_loss_down(options):
 
 @pytest.mark.parametrize("overrides,message", [
     ({"layer_norm": "encoders"}, "layer_norm must be one of none, critic, actor, both"),
+    ({"energy": "l2"}, "energy must be one of dot, neg-l2"),
+    ({"infonce": "both"}, "infonce must be one of forward, backward, symmetric"),
     ({"blocks": -1}, "blocks must be a non-negative integer"),
     ({"blocks": True}, "blocks must be a non-negative integer"),
+    ({"repr_norm": "yes"}, "repr_norm must be true or false"),
     ({"blocks": 2, "layer_norm": "critic"}, "layer_norm must be none when blocks > 0"),
-    ({"algo": "sac", "blocks": 1}, "blocks shape SGCRL's contrastive critic"),
+    ({"critic": "monolithic", "energy": "neg-l2"}, "the monolithic critic has none"),
+    ({"critic": "monolithic", "repr_norm": True}, "the monolithic critic has none"),
+    ({"algo": "sac", "infonce": "symmetric"}, "infonce shape SGCRL's contrastive critic"),
 ])
 def test_option_validation_names_the_field_and_its_values(overrides, message):
     with pytest.raises(ValueError, match=message):
@@ -219,6 +346,7 @@ def test_option_validation_names_the_field_and_its_values(overrides, message):
 def test_the_options_are_off_in_every_preset_and_round_trip_through_json():
     for preset in sm.PRESETS:
         config = sm.make_config(preset)
-        assert (config.layer_norm, config.blocks) == ("none", 0)
-    config = small_config(layer_norm="actor", blocks=0)
+        assert (config.repr_norm, config.layer_norm, config.energy, config.infonce, config.blocks) == (
+            False, "none", "dot", "forward", 0)
+    config = small_config(repr_norm=True, layer_norm="actor", energy="neg-l2", infonce="symmetric")
     assert sm.Config.from_json(config.to_json()) == config
