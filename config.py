@@ -133,13 +133,17 @@ class Config:
             raise ValueError(f"blocks must be a non-negative integer; got {self.blocks!r}")
         if self.blocks > 0 and self.layer_norm != "none":
             raise ValueError("layer_norm must be none when blocks > 0: the residual networks normalise every layer")
-        if self.critic == "monolithic" and (self.repr_norm or self.energy != "dot"):
-            raise ValueError("repr_norm and energy act on the representations φ(s,a) and ψ(g) of the inner critic; "
-                             "the monolithic critic has none (use repr_norm false and energy dot)")
-        changed = [name for name, off in SGCRL_OPTIONS_OFF.items() if getattr(self, name) != off]
-        if self.algo != "sgcrl" and changed:
-            raise ValueError(f"{', '.join(changed)} shape SGCRL's contrastive critic and networks; algo {self.algo} "
-                             "does not take them")
+        if self.critic == "monolithic" and self.repr_norm:
+            raise ValueError("repr_norm must be false with the monolithic critic: it normalises the representations "
+                             "φ(s,a) and ψ(g) of the inner critic")
+        if self.critic == "monolithic" and self.energy != "dot":
+            raise ValueError("energy must be dot with the monolithic critic, whose logit is its output Q(s,a,g): "
+                             "neg-l2 compares the representations φ(s,a) and ψ(g) of the inner critic")
+        if self.algo != "sgcrl":
+            for name, off in SGCRL_OPTIONS_OFF.items():
+                if getattr(self, name) != off:
+                    raise ValueError(f"{name} must be {str(off).lower()} with algo {self.algo}: it shapes SGCRL's "
+                                     "contrastive critic and networks")
         if self.algo != "sgcrl" and (self.critic, self.actor_goals) != ("inner", "mixed"):
             raise ValueError(f"critic and actor_goals choose SGCRL's critic and actor goals; algo {self.algo} "
                              "learns twin Q functions on its own goals")

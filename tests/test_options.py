@@ -334,9 +334,10 @@ def test_updates_with_each_option_drive_the_critic_loss_down(options):
     ({"blocks": True}, "blocks must be a non-negative integer"),
     ({"repr_norm": "yes"}, "repr_norm must be true or false"),
     ({"blocks": 2, "layer_norm": "critic"}, "layer_norm must be none when blocks > 0"),
-    ({"critic": "monolithic", "energy": "neg-l2"}, "the monolithic critic has none"),
-    ({"critic": "monolithic", "repr_norm": True}, "the monolithic critic has none"),
-    ({"algo": "sac", "infonce": "symmetric"}, "infonce shape SGCRL's contrastive critic"),
+    ({"critic": "monolithic", "energy": "neg-l2"}, "energy must be dot with the monolithic critic"),
+    ({"critic": "monolithic", "repr_norm": True}, "repr_norm must be false with the monolithic critic"),
+    ({"algo": "sac", "infonce": "symmetric"}, "infonce must be forward with algo sac"),
+    ({"algo": "sac-her", "blocks": 1}, "blocks must be 0 with algo sac-her"),
 ])
 def test_option_validation_names_the_field_and_its_values(overrides, message):
     with pytest.raises(ValueError, match=message):
