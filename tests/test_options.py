@@ -7,22 +7,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_sgcrl import random_batch, small_config
 
 import rundir
 import sgcrl_mini as sm
 
 KEY = jax.random.key(0)
-
-
-def small_config(**overrides):
-    return sm.make_config("paper", **{"hidden": (32, 32), "repr_dim": 8, "batch_size": 16, **overrides})
-
-
-def random_batch(batch_size=16, obs_dim=2, seed=0, scale=11.0):
-    rng = np.random.default_rng(seed)
-    arrays = [rng.uniform(0, scale, (batch_size, obs_dim)), rng.uniform(-1, 1, (batch_size, 2)),
-              rng.uniform(0, scale, (batch_size, obs_dim)), rng.uniform(0, scale, (batch_size, obs_dim))]
-    return sm.Batch(*(jnp.asarray(a, jnp.float32) for a in arrays))
 
 
 def encoded(params, batch):
