@@ -4,8 +4,10 @@ Read next to the paper (``single_goal_crl.tex``). The sections follow it:
 
 1. ``Config``: the hyperparameters of ``tab:hyperparameters``, and the presets (in ``config.py``).
 2. The episode buffer and geometric future goals (§Contrastive RL: "sampling a future state s_f = s_{t+Δ}").
-3. The critic: the inner product φ(s, a)·ψ(g), and the monolithic Q(s, a, g) ablation (``fig:monolithic``).
-4. The critic loss, Eq. ``eq:critic-loss``: InfoNCE over the B×B logits plus 0.01·logsumexp².
+3. The critic: the inner product φ(s, a)·ψ(g), and the monolithic Q(s, a, g) ablation (``fig:monolithic``);
+   options, all off by default, bound it (repr_norm, layer_norm, energy) or deepen it (blocks).
+4. The critic loss, Eq. ``eq:critic-loss``: InfoNCE over the B×B logits plus 0.01·logsumexp² (option infonce:
+   its direction).
 5. The actor and its loss, Eq. ``eq:actor-loss``.
 6. One pure, jitted update of ``(state, batch, key)``; K of them fused with ``lax.scan``.
 7. Alg. ``alg:ours``: collect with the single goal s*, update, evaluate on s*.
@@ -143,71 +145,161 @@ def lecun_uniform(key, fan_in, fan_out):
     return jax.random.uniform(key, (fan_in, fan_out), jnp.float32, -limit, limit)
 
 
-def init_mlp(key: jax.Array, sizes: list[int], init=glorot_uniform) -> list[Params]:
-    """Layers ``sizes[0] -> sizes[1] -> ...``, weights from ``init``, biases 0."""
+def init_mlp(key: jax.Array, sizes: list[int], init=glorot_uniform, normalise: bool = False,
+             activate_final: bool = False) -> list[Params]:
+    """Layers ``sizes[0] -> sizes[1] -> ...``, weights from ``init``, biases 0. With ``normalise`` each layer
+    that :func:`mlp` activates (all but the last, or all with ``activate_final``) holds an empty "layer_norm"
+    entry: the normalisation learns nothing, so the entry is how the params say that it is there."""
     keys = jax.random.split(key, len(sizes) - 1)
-    return [{"w": init(k, n_in, n_out), "b": jnp.zeros(n_out)} for k, n_in, n_out in zip(keys, sizes, sizes[1:])]
+    layers = [{"w": init(k, n_in, n_out), "b": jnp.zeros(n_out)} for k, n_in, n_out in zip(keys, sizes, sizes[1:])]
+    if normalise:
+        for layer in layers if activate_final else layers[:-1]:
+            layer["layer_norm"] = {}
+    return layers
+
+
+def dense(layer: Params, x: jax.Array) -> jax.Array:
+    return x @ layer["w"] + layer["b"]
+
+
+def layer_norm(x: jax.Array) -> jax.Array:
+    """x standardised over its features (last axis), with no learned gain or bias; eps 1e-6 as flax's."""
+    mean = jnp.mean(x, axis=-1, keepdims=True)
+    return (x - mean) * jax.lax.rsqrt(jnp.var(x, axis=-1, keepdims=True) + 1e-6)
 
 
 def mlp(layers: list[Params], x: jax.Array, activate_final: bool = False) -> jax.Array:
     for i, layer in enumerate(layers):
-        x = x @ layer["w"] + layer["b"]
+        x = dense(layer, x)
+        if "layer_norm" in layer:  # JaxGCRL's use_ln: Dense -> LayerNorm -> activation
+            x = layer_norm(x)
         if i < len(layers) - 1 or activate_final:
             x = jax.nn.relu(x)
     return x
 
 
+# The residual networks of "1000 Layer Networks for Self-Supervised RL" (Wang et al. 2025, option ``blocks``):
+# depth trains there because every block is normalised and bypassed by a skip connection.
+
+
+def init_residual(key: jax.Array, in_dim: int, width: int, blocks: int, out_dim: int | None,
+                  init=glorot_uniform) -> Params:
+    """Dense(in_dim -> width), then ``blocks`` blocks of 4 Dense(width -> width), then a linear Dense(width ->
+    out_dim), or no output layer where ``out_dim`` is None (the policy torso, whose heads are its outputs)."""
+    key_input, key_blocks, key_output = jax.random.split(key, 3)
+    params = {"input": init_mlp(key_input, [in_dim, width], init)[0],
+              "blocks": [init_mlp(k, [width] * 5, init) for k in jax.random.split(key_blocks, blocks)]}
+    if out_dim is not None:
+        params["output"] = init_mlp(key_output, [width, out_dim], init)[0]
+    return params
+
+
+def residual_network(params: Params, x: jax.Array) -> jax.Array:
+    """Every Dense but the output is followed by LayerNorm and Swish, the first one too (as the encoders of
+    their train.py); x + block(x) around each block."""
+    x = jax.nn.swish(layer_norm(dense(params["input"], x)))
+    for block in params["blocks"]:
+        skip = x
+        for layer in block:
+            x = jax.nn.swish(layer_norm(dense(layer, x)))
+        x = x + skip
+    return dense(params["output"], x) if "output" in params else x
+
+
+def network(params: list[Params] | Params, x: jax.Array, activate_final: bool = False) -> jax.Array:
+    """The network ``params`` hold: an MLP (a list of layers) or a residual network (a dict). ``activate_final``
+    is the MLP's; a residual network without an output layer ends with its last block, activated already."""
+    if isinstance(params, dict):
+        return residual_network(params, x)
+    return mlp(params, x, activate_final)
+
+
+def init_network(key: jax.Array, config: Config, part: str, in_dim: int, out_dim: int | None,
+                 init=glorot_uniform) -> list[Params] | Params:
+    """One of φ, ψ, Q (``part`` 'critic') or the policy torso ('actor', ``out_dim`` None: its last hidden layer
+    is its output): the residual network with ``config.blocks`` > 0, else the MLP of ``config.hidden``, with
+    LayerNorm where ``config.layer_norm`` names the part."""
+    if config.blocks > 0:
+        return init_residual(key, in_dim, config.hidden[0], config.blocks, out_dim, init)
+    normalise = config.layer_norm in (part, "both")
+    if out_dim is None:
+        return init_mlp(key, [in_dim, *config.hidden], init, normalise, activate_final=True)
+    return init_mlp(key, [in_dim, *config.hidden, out_dim], init, normalise)
+
+
 def init_critic(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -> Params:
-    """φ: (s, a) -> R^d and ψ: g -> R^d (inner), or Q: (s, a, g) -> R (monolithic); Glorot init."""
+    """φ: (s, a) -> R^d and ψ: g -> R^d (inner), or Q: (s, a, g) -> R (monolithic); Glorot init. With
+    ``repr_norm``, also the log-temperature s of the release's ``repr_norm_temp``."""
     key_sa, key_g = jax.random.split(key)
-    hidden = list(config.hidden)
     if config.critic == "inner":
-        return {
-            "sa_encoder": init_mlp(key_sa, [obs_dim + action_dim, *hidden, config.repr_dim]),
-            "g_encoder": init_mlp(key_g, [obs_dim, *hidden, config.repr_dim]),
+        params = {
+            "sa_encoder": init_network(key_sa, config, "critic", obs_dim + action_dim, config.repr_dim),
+            "g_encoder": init_network(key_g, config, "critic", obs_dim, config.repr_dim),
         }
+        if config.repr_norm:
+            params["log_temperature"] = jnp.zeros(())  # s = 0: the logits start as cosines, in [-1, 1]
+        return params
     return {"q": init_q(key_sa, config, obs_dim, action_dim)}
 
 
-def init_q(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -> list[Params]:
-    """One MLP Q: concat(s, a, g) -> R, the monolithic critic and each of SAC's twin Q functions."""
-    return init_mlp(key, [2 * obs_dim + action_dim, *config.hidden, 1])
+def init_q(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -> list[Params] | Params:
+    """One network Q: concat(s, a, g) -> R, the monolithic critic and each of SAC's twin Q functions."""
+    return init_network(key, config, "critic", 2 * obs_dim + action_dim, 1)
 
 
-def q_value(layers: list[Params], state, action, goal) -> jax.Array:
-    """Q(s_i, a_i, g_i) of one MLP Q. (B,)."""
-    return mlp(layers, jnp.concatenate([state, action, goal], axis=-1))[:, 0]
+def q_value(q: list[Params] | Params, state, action, goal) -> jax.Array:
+    """Q(s_i, a_i, g_i) of one network Q. (B,)."""
+    return network(q, jnp.concatenate([state, action, goal], axis=-1))[:, 0]
 
 
-def critic_logits(params: Params, state, action, goal) -> jax.Array:
-    """``logits[i, j] = f(s_i, a_i, g_j)`` for every row i and goal j. (B, B)."""
-    sa = jnp.concatenate([state, action], axis=-1)
+def representations(params: Params, state, action, goal) -> tuple[jax.Array, jax.Array]:
+    """φ(s_i, a_i) and ψ(g_i) of the inner critic, each (B, d). With ``repr_norm`` (the release's networks.py,
+    ``repr_norm`` and ``repr_norm_temp``) both are unit vectors, and φ is then divided by exp(s)."""
+    sa_repr = network(params["sa_encoder"], jnp.concatenate([state, action], axis=-1))
+    g_repr = network(params["g_encoder"], goal)
+    if "log_temperature" in params:
+        sa_repr = sa_repr / jnp.linalg.norm(sa_repr, axis=-1, keepdims=True) / jnp.exp(params["log_temperature"])
+        g_repr = g_repr / jnp.linalg.norm(g_repr, axis=-1, keepdims=True)
+    return sa_repr, g_repr
+
+
+def l2_distance(x: jax.Array, y: jax.Array) -> jax.Array:
+    """‖x - y‖₂ over the last axis. The 1e-6 under the root (as JaxGCRL's) keeps the gradient finite at x = y."""
+    return jnp.sqrt(jnp.sum((x - y) ** 2, axis=-1) + 1e-6)
+
+
+def critic_logits(params: Params, state, action, goal, energy: str = "dot") -> jax.Array:
+    """``logits[i, j] = f(s_i, a_i, g_j)`` for every row i and goal j, ``energy`` as ``Config.energy``. (B, B)."""
     if "q" in params:  # monolithic: B² forward rows (why the paper dropped to B = 32 for it)
+        sa = jnp.concatenate([state, action], axis=-1)
         batch = state.shape[0]
         pairs = jnp.concatenate(
             [jnp.broadcast_to(sa[:, None], (batch, batch, sa.shape[-1])),
              jnp.broadcast_to(goal[None, :], (batch, batch, goal.shape[-1]))], axis=-1)
-        return mlp(params["q"], pairs)[..., 0]
-    sa_repr = mlp(params["sa_encoder"], sa)  # (B, d)
-    g_repr = mlp(params["g_encoder"], goal)  # (B, d)
+        return network(params["q"], pairs)[..., 0]
+    sa_repr, g_repr = representations(params, state, action, goal)  # (B, d) each
+    if energy == "neg-l2":
+        return -l2_distance(sa_repr[:, None], g_repr[None, :])  # logits[i, j] = -‖φ(s_i, a_i) - ψ(g_j)‖
     return sa_repr @ g_repr.T  # logits[i, j] = φ(s_i, a_i)·ψ(g_j)
 
 
-def critic_value(params: Params, state, action, goal) -> jax.Array:
+def critic_value(params: Params, state, action, goal, energy: str = "dot") -> jax.Array:
     """The diagonal ``f(s_i, a_i, g_i)`` alone, without the B×B matrix. (B,)."""
     if "q" in params:
         return q_value(params["q"], state, action, goal)
-    sa = jnp.concatenate([state, action], axis=-1)
-    return jnp.sum(mlp(params["sa_encoder"], sa) * mlp(params["g_encoder"], goal), axis=-1)
+    sa_repr, g_repr = representations(params, state, action, goal)
+    if energy == "neg-l2":
+        return -l2_distance(sa_repr, g_repr)
+    return jnp.sum(sa_repr * g_repr, axis=-1)
 
 
 def init_policy(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -> Params:
-    """π(a | s, g): MLP on concat(s, g) with ReLU after every hidden layer, then a tanh-Gaussian head;
+    """π(a | s, g): a torso on concat(s, g), activated after every hidden layer, then a tanh-Gaussian head;
     LeCun-uniform weights, zero biases (SPEC §4)."""
     key_torso, key_mean, key_std = jax.random.split(key, 3)
-    width = config.hidden[-1]
+    width = config.hidden[0] if config.blocks > 0 else config.hidden[-1]
     return {
-        "torso": init_mlp(key_torso, [2 * obs_dim, *config.hidden], lecun_uniform),
+        "torso": init_network(key_torso, config, "actor", 2 * obs_dim, None, lecun_uniform),
         "mean": init_mlp(key_mean, [width, action_dim], lecun_uniform),
         "std": init_mlp(key_std, [width, action_dim], lecun_uniform),
     }
@@ -215,7 +307,7 @@ def init_policy(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -
 
 def policy_gaussian(params: Params, state, goal) -> tuple[jax.Array, jax.Array]:
     """Mean and std of the pre-tanh Gaussian: mean soft-clipped to ±10, std = softplus + 1e-6."""
-    h = mlp(params["torso"], jnp.concatenate([state, goal], axis=-1), activate_final=True)
+    h = network(params["torso"], jnp.concatenate([state, goal], axis=-1), activate_final=True)
     mean = 10.0 * jnp.tanh(mlp(params["mean"], h) / 10.0)
     std = jax.nn.softplus(mlp(params["std"], h)) + 1e-6
     return mean, std
@@ -258,12 +350,20 @@ def goal_similarity(critic_params: Params, policy_params: Params, states, goal) 
 # 4. The critic loss, Eq. (eq:critic-loss)
 
 
+# The axes of the B×B logits that InfoNCE normalises over (``Config.infonce``): axis 1 = over the goals of each
+# (s, a) row, as the release; axis 0 = over the (s, a) rows of each goal; 'symmetric' averages the two losses.
+INFONCE_AXES = {"forward": (1,), "backward": (0,), "symmetric": (1, 0)}
+
+
 def critic_loss(critic_params: Params, batch: Batch, config: Config) -> tuple[jax.Array, dict]:
-    """mean_i [ -L_ii + LSE_i + 0.01·LSE_i² ] with LSE_i = logsumexp_j L_ij over goals (SPEC §5)."""
-    logits = critic_logits(critic_params, batch.state, batch.action, batch.future_state)  # (B, B)
-    logsumexp = jax.nn.logsumexp(logits, axis=1)  # (B,): over goals, for each (s, a) row
+    """mean_i [ -L_ii + LSE_i + 0.01·LSE_i² ] with LSE_i = logsumexp_j L_ij over goals (SPEC §5); or with LSE over
+    the other axis, or the mean of both losses, as ``config.infonce`` says."""
+    logits = critic_logits(critic_params, batch.state, batch.action, batch.future_state, config.energy)  # (B, B)
+    logsumexps = [jax.nn.logsumexp(logits, axis=axis) for axis in INFONCE_AXES[config.infonce]]  # (B,) each
     positives = jnp.diag(logits)
-    loss = jnp.mean(-positives + logsumexp + config.logsumexp_coef * logsumexp**2)
+    # One loss per direction; 'symmetric' is the mean of the two.
+    loss = jnp.mean(jnp.stack([jnp.mean(-positives + logsumexp + config.logsumexp_coef * logsumexp**2)
+                               for logsumexp in logsumexps]))
     batch_size = logits.shape[0]
     identity = jnp.eye(batch_size)
     metrics = {
@@ -272,7 +372,7 @@ def critic_loss(critic_params: Params, batch: Batch, config: Config) -> tuple[ja
         "binary_accuracy": jnp.mean((logits > 0) == identity),
         "logits_pos": jnp.mean(positives),
         "logits_neg": jnp.sum(logits * (1 - identity)) / (batch_size * (batch_size - 1)),
-        "logsumexp": jnp.mean(logsumexp**2),
+        "logsumexp": jnp.mean(jnp.stack([jnp.mean(logsumexp**2) for logsumexp in logsumexps])),
     }
     return loss, metrics
 
@@ -301,7 +401,7 @@ def actor_loss(policy_params: Params, critic_params: Params, log_alpha: jax.Arra
     Only the diagonal of the critic is needed: each row is scored against its own goal."""
     states, goals = actor_goals(batch, config)
     actions, log_prob = sample_action(policy_params, states, goals, key)
-    values = critic_value(critic_params, states, actions, goals)
+    values = critic_value(critic_params, states, actions, goals, config.energy)
     alpha = 0.0 if config.entropy == "off" else jnp.exp(log_alpha)
     loss = jnp.mean(alpha * log_prob - values)
     return loss, {"actor_loss": loss, **policy_metrics(policy_params, states, goals, log_prob)}
