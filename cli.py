@@ -359,7 +359,7 @@ def execute(config, run_dir: Path, resume: bool) -> dict:
     try:
         with stop_on_ctrl_c(display, stop), display.live():
             summary = training.train(config, run_dir, on_progress=display.update, resume=resume,
-                                       should_stop=lambda: stop["requested"])
+                                     should_stop=lambda: stop["requested"])
     except ValueError as error:  # a damaged checkpoint or one from another config, found before any write
         fail(str(error))
     except training.NonFiniteLoss as error:

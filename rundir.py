@@ -3,8 +3,8 @@
 This module knows files, not the algorithm: it never imports ``sgcrl_mini``, and JAX only to read and write a
 checkpoint, so that the command line checks its input without starting JAX. A run directory holds
 ``config.json``, ``metrics.jsonl``, ``episodes.csv``, ``trajectories.jsonl``, on a maze ``similarity.jsonl``,
-``checkpoint.npz`` (with a readable ``checkpoint.json``) and ``summary.json``. A group of seeds trained together writes one ordinary run directory
-per seed, ``DIR/seedN``, next to ``DIR/group.json``, which names the seeds.
+``checkpoint.npz`` (with a readable ``checkpoint.json``) and ``summary.json``. A group of seeds trained together
+writes one ordinary run directory per seed, ``DIR/seedN``, next to ``DIR/group.json``, which names the seeds.
 """
 
 from __future__ import annotations

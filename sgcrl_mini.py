@@ -329,20 +329,20 @@ def greedy_action(params: Params, state, goal) -> jax.Array:
     return jnp.tanh(policy_gaussian(params, state, goal)[0])
 
 
-@jax.jit
-def goal_similarity(critic_params: Params, policy_params: Params, states, goal) -> tuple[jax.Array, ...]:
+@partial(jax.jit, static_argnames="energy")
+def goal_similarity(critic_params: Params, policy_params: Params, states, goal,
+                    energy: str = "dot") -> tuple[jax.Array, jax.Array]:
     """How similar the critic finds each state to s*: f(c, π(c, s*), s*) with the greedy action, the implicit
     reward the actor climbs (Bastankhah et al. 2026, "Demystifying the mechanisms behind emergent exploration in
     goal-conditioned RL"), and, for the inner-product critic, the cosine of φ(c, π(c, s*)) and ψ(s*) (NaN for
     the monolithic one). ``states`` (N, obs_dim), ``goal`` (obs_dim,) -> two (N,)."""
     goals = jnp.broadcast_to(goal, states.shape)
     actions = greedy_action(policy_params, states, goals)
-    value = critic_value(critic_params, states, actions, goals)
+    value = critic_value(critic_params, states, actions, goals, energy)
     if "q" in critic_params:
         return value, jnp.full_like(value, jnp.nan)
-    sa_repr = mlp(critic_params["sa_encoder"], jnp.concatenate([states, actions], axis=-1))  # (N, d)
-    g_repr = mlp(critic_params["g_encoder"], goal[None])  # (1, d)
-    cosine = (sa_repr @ g_repr[0]) / (jnp.linalg.norm(sa_repr, axis=-1) * jnp.linalg.norm(g_repr[0]))
+    sa_repr, g_repr = representations(critic_params, states, actions, goals)  # (N, d) each
+    cosine = jnp.sum(sa_repr * g_repr, axis=-1) / (jnp.linalg.norm(sa_repr, axis=-1) * jnp.linalg.norm(g_repr, axis=-1))
     return value, cosine
 
 

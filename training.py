@@ -244,7 +244,10 @@ def maze_grid(shape: tuple[int, int], cells: np.ndarray, values: np.ndarray) -> 
     return grid
 
 
-goal_similarity_group = jax.jit(jax.vmap(goal_similarity, in_axes=(0, 0, None, None)))
+@partial(jax.jit, static_argnames="energy")
+def goal_similarity_group(critic_params: Params, policy_params: Params, states, goal, energy: str):
+    """:func:`sgcrl_mini.goal_similarity` for every seed of a group (params with a seed axis). Two (G, N)."""
+    return jax.vmap(lambda c, p: goal_similarity(c, p, states, goal, energy))(critic_params, policy_params)
 
 
 @partial(jax.jit, static_argnames=("config", "num_updates"))
@@ -620,7 +623,7 @@ def run_group(config: Config, runs: list[SeedRun], on_progress, should_stop) -> 
             maps = [None] * len(runs)
             if map_states is not None:
                 value, cosine = jax.device_get(goal_similarity_group(
-                    learner.state.critic_params, learner.state.policy_params, map_states, single_goal))
+                    learner.state.critic_params, learner.state.policy_params, map_states, single_goal, config.energy))
                 maps = list(zip(value, cosine))
             clocked("evaluate", tick)
             tick = time.perf_counter()

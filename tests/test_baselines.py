@@ -83,7 +83,7 @@ def test_the_td_target_is_the_soft_bellman_backup_through_the_target_networks():
     target_params = baselines.init_train_state(jax.random.key(1), config, 2, 2).critic_params
     rng = np.random.default_rng(0)
     batch = baselines.Transitions(*(jnp.asarray(rng.uniform(0, 4, (16, 2)), jnp.float32) for _ in range(4)),
-                           reward=jnp.asarray(rng.integers(0, 2, 16), jnp.float32))
+                                  reward=jnp.asarray(rng.integers(0, 2, 16), jnp.float32))
     alpha, key = 0.3, jax.random.key(7)
     target = np.asarray(baselines.td_target(target_params, state.policy_params, jnp.float32(alpha), batch, key, 0.99))
 
@@ -98,13 +98,14 @@ def test_the_td_target_is_the_soft_bellman_backup_through_the_target_networks():
 def test_an_update_moves_the_target_networks_tau_of_the_way_to_the_updated_q_functions():
     config = sac_config(tau=0.05)
     state = baselines.init_train_state(KEY, config, 2, 2)
-    state = state._replace(target_critic_params=baselines.init_train_state(jax.random.key(1), config, 2, 2).critic_params)
+    target = baselines.init_train_state(jax.random.key(1), config, 2, 2).critic_params
+    state = state._replace(target_critic_params=target)
     batch = baselines.sample_transitions(labelled_buffer(), KEY, config)
     new, metrics = baselines.sac_update(state, batch, jax.random.key(2), config)
     # Its critic regressed on the TD target of the target networks, not the online ones.
     key_target, _ = jax.random.split(jax.random.key(2))
     target = baselines.td_target(state.target_critic_params, state.policy_params, jnp.exp(state.log_alpha), batch,
-                          key_target, config.gamma)
+                                 key_target, config.gamma)
     assert float(metrics["td_target"]) == pytest.approx(float(jnp.mean(target)), rel=1e-6)
     for old_target, new_q, new_target in zip(*(jax.tree.leaves(p) for p in (
             state.target_critic_params, new.critic_params, new.target_critic_params))):

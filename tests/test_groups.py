@@ -61,7 +61,8 @@ def test_bad_seed_lists_get_one_line_and_exit_2(tmp_path, args, message):
 def test_a_group_of_configs_that_differ_in_more_than_the_seed_is_refused(tmp_path):
     config = sm.make_config("default", task="open")
     with pytest.raises(ValueError, match="batch_size differ"):
-        training.train_group([config, dataclasses.replace(config, seed=1, batch_size=16)], [tmp_path / "a", tmp_path / "b"])
+        training.train_group([config, dataclasses.replace(config, seed=1, batch_size=16)],
+                             [tmp_path / "a", tmp_path / "b"])
     with pytest.raises(ValueError, match="seeds must differ"):
         training.train_group([config, config], [tmp_path / "a", tmp_path / "b"])
 

@@ -42,8 +42,8 @@ def assert_same_run(run_dir, reference):
         assert (run_dir / log).read_text() == (reference / log).read_text()
     # one goal-similarity row per evaluation, none repeated or lost across the interruption
     similarity_rows = (run_dir / "similarity.jsonl").read_text().splitlines()
-    assert [json.loads(row)["env_steps"] for row in similarity_rows] == [row["env_steps"] for row in
-                                                                          rows_without_time(reference)]
+    expected_steps = [row["env_steps"] for row in rows_without_time(reference)]
+    assert [json.loads(row)["env_steps"] for row in similarity_rows] == expected_steps
     summary = json.loads((run_dir / "summary.json").read_text())
     expected = json.loads((reference / "summary.json").read_text())
     for key in ("env_steps", "episodes", "updates", "first_success_episode", "final_eval_success",

@@ -172,7 +172,7 @@ def test_a_groups_maze_round_in_one_jit_gives_the_episodes_of_the_python_loop(mo
     stacked = tuple(training.stack_seeds([policies[g][lag] for g in range(2)]) for lag in range(2))
     keys = jax.random.split(KEY, 2)
     fused = training.collect_round([task.make_envs(6, 3 + g) for g in range(2)], mode, multi_goal, stacked, keys,
-                             [np.random.default_rng(g) for g in range(2)])
+                                   [np.random.default_rng(g) for g in range(2)])
     for g in range(2):
         envs = task.make_envs(6, 3 + g)
         if mode == "sample":
@@ -199,14 +199,15 @@ def test_refresh_every_drives_one_episode_with_successive_policies():
     schedule = [sm.init_train_state(jax.random.key(s), config, 2, 2).policy_params for s in (1, 2, 3)]
     handed = iter([(training.stack_seeds([p]),) for p in schedule[1:]])
     keys = jax.random.split(KEY, 1)
-    fused = training.collect_round([task.make_envs(6, 3)], "sample", False, (training.stack_seeds([schedule[0]]),), keys,
-                             refresh=lambda: next(handed), refresh_every=40)[0]
+    first = (training.stack_seeds([schedule[0]]),)
+    fused = training.collect_round([task.make_envs(6, 3)], "sample", False, first, keys,
+                                   refresh=lambda: next(handed), refresh_every=40)[0]
     step_keys = jax.random.split(keys[0], task.episode_length)
     act = lambda s, g, t: training.lagged_actions([schedule[t // 40]], step_keys, s, g, t)  # noqa: E731
     loop = sm.collect_episodes(task.make_envs(6, 3), act, multi_goal=False)
     for name in sm.Episodes._fields:
         assert np.array_equal(getattr(fused, name), getattr(loop, name)), name
-    unrefreshed = training.collect_round([task.make_envs(6, 3)], "sample", False, (training.stack_seeds([schedule[0]]),), keys)[0]
+    unrefreshed = training.collect_round([task.make_envs(6, 3)], "sample", False, first, keys)[0]
     assert np.array_equal(unrefreshed.actions[:, :40], fused.actions[:, :40])
     assert not np.array_equal(unrefreshed.actions[:, 40:], fused.actions[:, 40:])
 
