@@ -132,6 +132,19 @@ def test_resume_in_process_matches_an_uninterrupted_run(tmp_path, overrides):
     assert rows_without_time(tmp_path / "part") == rows_without_time(tmp_path / "whole")
 
 
+def test_resume_cuts_every_log_back_to_the_rows_its_checkpoint_counts(tmp_path):
+    config = open_config()
+    training.train(config, tmp_path / "whole")
+    stop_after_eight_rounds(config, tmp_path / "part")
+    for log in ("metrics.jsonl", "trajectories.jsonl", "similarity.jsonl"):  # rows a crash left past the checkpoint
+        with open(tmp_path / "part" / log, "a") as f:
+            f.write('{"env_steps": 999999}\n')
+    training.train(config, tmp_path / "part", resume=True)
+    assert rows_without_time(tmp_path / "part") == rows_without_time(tmp_path / "whole")
+    for log in ("trajectories.jsonl", "similarity.jsonl"):
+        assert (tmp_path / "part" / log).read_text() == (tmp_path / "whole" / log).read_text(), log
+
+
 def test_a_checkpoint_holds_the_stored_episodes_not_the_buffer_capacity(tmp_path):
     """2,000 env steps are 40 episodes of the open maze, in a buffer with room for 19,607: the file holds 40."""
     training.train(open_config(env_steps=2000), tmp_path)

@@ -38,6 +38,17 @@ def test_inner_product_similarity_is_phi_dot_psi_of_the_greedy_action_and_its_co
     np.testing.assert_allclose(cosine, expected_cosine, rtol=1e-5)
 
 
+def test_similarity_scores_with_the_critics_energy_and_bounded_representations():
+    critic = {"sa_encoder": [layer(np.eye(4, 2))], "g_encoder": [layer(np.diag([1.0, 2.0]))]}
+    states, goal = jnp.array([[0.5, 0.5], [3.5, 1.5]]), jnp.array([10.0, 10.0])
+    value, _ = sm.goal_similarity(critic, still_policy(), states, goal, energy="neg-l2")
+    np.testing.assert_allclose(value, -np.linalg.norm(np.asarray(states) - [10.0, 20.0], axis=1), rtol=1e-5)
+    bounded = {**critic, "log_temperature": jnp.log(jnp.float32(0.5))}  # repr_norm: cosines divided by 0.5
+    value, cosine = sm.goal_similarity(bounded, still_policy(), states, goal)
+    np.testing.assert_allclose(value, 2.0 * np.asarray(cosine), rtol=1e-5)
+    assert np.all(np.abs(np.asarray(cosine)) <= 1.0)
+
+
 def test_monolithic_similarity_is_q_of_the_greedy_action_with_no_cosine():
     # Q(s, a, g) = s_row - 2 s_col + 0.5 g_row + 1 (one linear layer on concat(s, a, g)).
     critic = {"q": [layer([[1.0], [-2.0], [7.0], [7.0], [0.5], [0.0]], [1.0])]}
