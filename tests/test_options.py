@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_sgcrl import random_batch, small_config
+from test_sgcrl import critic_loss_before_and_after, random_batch, small_config
 
 import rundir
 import sgcrl_mini as sm
@@ -305,14 +305,7 @@ def test_blocks_reach_the_monolithic_q():
                                      {"critic": "monolithic", "layer_norm": "critic"}],
                          ids=lambda options: ",".join(f"{k}={v}" for k, v in options.items()))
 def test_updates_with_each_option_drive_the_critic_loss_down(options):
-    config = small_config(**options)
-    state = sm.init_train_state(KEY, config, 2, 2)
-    batch = random_batch()
-    first = float(sm.critic_loss(state.critic_params, batch, config)[0])
-    step = jax.jit(sm.update, static_argnames="config")
-    for _ in range(150):
-        state, metrics = step(state, batch, KEY, config)
-    last = float(sm.critic_loss(state.critic_params, batch, config)[0])
+    first, last, metrics = critic_loss_before_and_after(small_config(**options), 150)
     assert math.isfinite(float(metrics["actor_loss"])) and last < first - 0.2, (first, last)
 
 

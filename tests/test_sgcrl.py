@@ -405,15 +405,20 @@ def test_policy_saturation_counts_rows_whose_pre_tanh_mean_is_past_five(mean_bia
     assert float(metrics["policy_saturation"]) == saturated
 
 
-def test_updates_on_one_batch_drive_the_critic_loss_down():
-    config = small_config()
+def critic_loss_before_and_after(config, updates):
+    """The critic loss on one fixed batch before and after ``updates`` updates on it, and their last metrics."""
     state = sm.init_train_state(KEY, config, 2, 2)
     batch = random_batch()
     first = float(sm.critic_loss(state.critic_params, batch, config)[0])
     step = jax.jit(sm.update, static_argnames="config")
-    for _ in range(300):
-        state, _ = step(state, batch, KEY, config)
-    assert float(sm.critic_loss(state.critic_params, batch, config)[0]) < first - 1.0
+    for _ in range(updates):
+        state, metrics = step(state, batch, KEY, config)
+    return first, float(sm.critic_loss(state.critic_params, batch, config)[0]), metrics
+
+
+def test_updates_on_one_batch_drive_the_critic_loss_down():
+    first, last, _ = critic_loss_before_and_after(small_config(), 300)
+    assert last < first - 1.0
 
 
 def test_fused_train_steps_run_k_updates_on_sampled_batches():
