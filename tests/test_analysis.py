@@ -273,10 +273,15 @@ def metric(run_dir: Path, key: str) -> np.ndarray:
 
 def test_run_figure_has_a_panel_per_curve_and_the_maze(spiral_run):
     figure = analysis.plot_run(spiral_run)
-    assert {title: ax.get_ylabel() for title, ax in panels(figure).items()} == {
-        "eval success on s*": "success rate", "training success on s*": "success rate",
-        "exploration": "cells visited (cumulative)", "distance to s*": "maze distance (cells)",
-        "critic accuracy": "categorical accuracy (batch)", "evaluation trajectories": "row"}
+    labels = {title: ax.get_ylabel() for title, ax in panels(figure).items()}
+    curves = {"eval success on s*": "success rate", "training success on s*": "success rate",
+              "exploration": "cells visited (cumulative)", "distance to s*": "maze distance (cells)",
+              "critic accuracy": "categorical accuracy (batch)", "evaluation trajectories": "row"}
+    assert {title: labels[title] for title in curves} == curves
+    # below them, the goal-similarity band: a map per evaluation (this run has three), its colour bar, the curves
+    band = set(labels) - set(curves)
+    assert band == {"goal similarity at 400 env steps", "goal similarity at 800 env steps",
+                    "goal similarity at 1,200 env steps", "", "similarity: visited vs unvisited cells"}
 
 
 def test_eval_and_training_success_are_drawn_in_panels_of_their_own(spiral_run):

@@ -180,7 +180,7 @@ def test_the_set_up_installs_jupyterlab_and_every_notebook_is_one_it_opens():
     result = subprocess.run([str(lab), "--version"], capture_output=True, text=True)
     assert result.returncode == 0 and int(result.stdout.split(".")[0]) >= 4
     notebooks = sorted((Path(__file__).parents[1] / "notebooks").glob("*.ipynb"))
-    assert len(notebooks) == 6
+    assert len(notebooks) == 7
     for path in notebooks:
         nbformat.validate(nbformat.read(path, as_version=4))
 

@@ -222,7 +222,7 @@ def test_ray_tasks_give_the_numbers_of_local_processes(tmp_path, reference):
 def test_the_seed_axis_is_sharded_over_several_devices(tmp_path):
     """Two CPU devices stand in for two GPUs: the group's arrays are split between them and the run trains."""
     script = (
-        "import dataclasses, sys, jax, sgcrl_mini as sm\n"
+        "import dataclasses, sys, jax, sgcrl_mini as sm, training\n"
         "tree = training.shard_seeds({'w': jax.numpy.zeros((4, 3))})\n"
         "assert len(jax.local_devices()) == 2 and len(tree['w'].sharding.device_set) == 2\n"
         "c = sm.make_config('default', task='open', env_steps=1200, num_envs=4, hidden=(16, 16), batch_size=8,"

@@ -16,9 +16,9 @@ def cells(notebook):
     return [(cell.cell_type, cell.source.strip()) for cell in notebook.cells]
 
 
-def test_there_are_six_notebooks_each_with_its_script():
+def test_there_are_seven_notebooks_each_with_its_script():
     assert [p.stem for p in SCRIPTS] == [p.stem for p in sorted(NOTEBOOKS.glob("[0-9][0-9]_*.ipynb"))]
-    assert len(SCRIPTS) == 6
+    assert len(SCRIPTS) == 7
 
 
 @pytest.mark.parametrize("script", SCRIPTS, ids=lambda p: p.stem)
