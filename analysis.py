@@ -332,7 +332,7 @@ def draw_similarity_map(ax, task: tasks.MazeTask, row: dict, norm) -> object:
     draw_maze(ax, task)
     for cell_row, cell_col in row["visited"]:
         ax.add_patch(Rectangle((cell_col, cell_row), 1, 1, fill=False, edgecolor="deepskyblue", lw=1.2))
-    ax.set_title(f"goal similarity at {row['env_steps']:,} env steps", fontsize=10)
+    ax.set_title(f"goal similarity at {row['env_steps']:,} env steps", fontsize=9)
     return image
 
 
@@ -350,7 +350,7 @@ def plot_similarity(fig, task: tasks.MazeTask, maps: list[dict], rows: list[dict
     """The lower band of a run's figure: the goal-similarity map at four points of training, and the mean over
     visited and unvisited cells (with the unvisited maximum) against env steps."""
     chosen = snapshot_rows(maps)
-    axes = fig.subplots(1, len(chosen) + 1)
+    axes = fig.subplots(1, len(chosen) + 1, width_ratios=[1] * len(chosen) + [1.6])
     norm = similarity_norm(chosen)
     for ax, row in zip(axes, chosen):
         image = draw_similarity_map(ax, task, row, norm)
