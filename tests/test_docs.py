@@ -141,3 +141,8 @@ def test_a_wrong_command_line_is_refused(line):
     with pytest.raises(Exception) as error:
         parse(line)
     assert getattr(error.value, "exit_code", None) == 2
+
+
+def test_the_readme_stays_a_five_minute_read():
+    # Reference material belongs in docs/, results in RESULTS.md and BENCHMARKS.md.
+    assert len((ROOT / "README.md").read_bytes()) < 15_000
