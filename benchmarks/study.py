@@ -80,7 +80,24 @@ def seed_facts(run_dir: Path, at: float = float("inf")) -> dict:
             "late_own_goal_success": sum(late_own) / max(len(late_own), 1),
             "last_eval_distance_cells": rows[-1]["eval/final_goal_distance_cells"],
             "policy_std": rows[-1]["train/policy_std"], "alpha": rows[-1]["train/alpha"],
-            "late_categorical_accuracy": late_critic_accuracy(rows)}  # on its own replay, chance 1/B
+            "late_categorical_accuracy": late_critic_accuracy(rows),  # on its own replay, chance 1/B
+            # The goal-similarity map's largest value over unvisited cells (a maze run; None once all are visited).
+            "similarity_unvisited_max": rows[-1].get("similarity/unvisited_max"),
+            "wall_s": rows[-1].get("wall_s")}
+
+
+def cost_per_step(facts: list[dict]) -> str:
+    """Wall µs per seed and env step: the seeds of a group share one wall clock; '-' where none was logged."""
+    walls = [f["wall_s"] for f in facts if f["wall_s"] is not None]
+    return f"{1e6 * max(walls) / sum(f['env_steps'] for f in facts):.0f}" if walls else "-"
+
+
+def similarity_range(values: list) -> str:
+    """Median (min-max) of the seeds' largest unvisited similarity; '-' for runs without the map."""
+    values = [v for v in values if v is not None]
+    if not values:
+        return "-"
+    return f"{statistics.median(values):,.0f} ({min(values):,.0f}-{max(values):,.0f})"
 
 
 def median_or_dash(values: list, count: int) -> str:
@@ -93,7 +110,8 @@ def median_or_dash(values: list, count: int) -> str:
 def main(paths: list[str], at: float = float("inf")) -> None:
     header = ("setting", "env steps", "explored", "reached s* in training", "solved", "95% interval", "p against the first", "stays solved",
               "mean eval success, last fifth", "median env steps to eval>=0.9", "median first-success episode",
-              "median cells 1M/2M/4M/end",
+              "median cells 1M/2M/4M/end", "µs per seed-env-step",
+              "median largest unvisited similarity (range)",
               f"training success, last {LATE_EPISODES:,} episodes (seeds > 0; max)")
     print(" | ".join(header))
     print(" | ".join("---" for _ in header))
@@ -119,6 +137,8 @@ def main(paths: list[str], at: float = float("inf")) -> None:
                           median_or_dash([f["solved_at"] for f in solved], n),
                           median_or_dash([f["first_success_episode"] for f in facts
                                           if f["first_success_episode"] is not None], n), cells,
+                          cost_per_step(facts),
+                          similarity_range([f["similarity_unvisited_max"] for f in facts]),
                           f"{sum(f['late_training_success'] > 0 for f in facts)}/{n}; "
                           f"{max(f['late_training_success'] for f in facts):.2f}"]))
     for path in map(Path, paths):

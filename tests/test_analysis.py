@@ -343,3 +343,15 @@ def test_a_maze_video_has_a_frame_per_state_and_the_point_moves(tmp_path):
             gif.seek(i)
             frames.append(np.asarray(gif.convert("RGB"), dtype=np.int64))
     assert all(np.abs(a - b).sum() > 0 for a, b in zip(frames, frames[1:]))
+
+
+def test_study_prices_a_group_by_its_shared_clock_and_ranges_the_runaway_similarity():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import study
+
+    # two seeds of one group: 12 s of one wall clock for 2M seed-env-steps = 6 µs per seed-env-step
+    group = [{"wall_s": 10.0, "env_steps": 1_000_000}, {"wall_s": 12.0, "env_steps": 1_000_000}]
+    assert study.cost_per_step(group) == "6"
+    assert study.cost_per_step([{"wall_s": None, "env_steps": 10}]) == "-"
+    assert study.similarity_range([3.0, None, 1.0, 10.0]) == "3 (1-10)"
+    assert study.similarity_range([None]) == "-"
