@@ -355,3 +355,25 @@ def test_study_prices_a_group_by_its_shared_clock_and_ranges_the_runaway_similar
     assert study.cost_per_step([{"wall_s": None, "env_steps": 10}]) == "-"
     assert study.similarity_range([3.0, None, 1.0, 10.0]) == "3 (1-10)"
     assert study.similarity_range([None]) == "-"
+
+
+def test_goal_sampling_computes_the_samplers_own_chance_of_drawing_s_star_as_the_future_goal():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import goal_sampling
+
+    rng = np.random.default_rng(0)
+    episodes, length, gamma = 40, 10, 0.9
+    near = rng.random((episodes, length + 1)) < 0.2  # which stored states lie at s*
+    buffer = sm.init_buffer(episodes, length, 2, 2)
+    observations = np.stack([near, np.zeros_like(near)], -1).astype(np.float32)  # state[0] = 1 at s*
+    buffer = sm.add_episodes(buffer, observations, np.zeros((episodes, length, 2), np.float32),
+                             np.zeros((episodes, 2), np.float32))
+    batch = sm.sample_batch(buffer, jax.random.PRNGKey(1), 400_000, gamma)
+    empirical = float(np.mean(np.asarray(batch.future_state)[:, 0]))
+    exact = goal_sampling.goal_fraction(observations, near, gamma)
+    assert exact == pytest.approx(empirical, abs=0.003)
+    assert np.allclose(goal_sampling.future_weights(length, gamma).sum(axis=1), 1.0)
+    # the weights start one step ahead: a state seen only at t = 0 is never a future goal
+    only_first = np.zeros_like(near)
+    only_first[:, 0] = True
+    assert goal_sampling.goal_fraction(observations, only_first, gamma) == 0.0
