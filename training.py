@@ -266,6 +266,12 @@ split_keys = jax.jit(jax.vmap(lambda key: tuple(jax.random.split(key))))  # (G,)
 # The loop
 
 
+def buffer_capacity(config: Config, episode_length: int) -> int:
+    """Episodes the replay buffer holds: ``buffer_steps`` of stored states (T + 1 per episode), and never fewer
+    than one round of episodes."""
+    return max(config.buffer_steps // (episode_length + 1), config.num_envs)
+
+
 class NonFiniteLoss(RuntimeError):
     """A loss became NaN or infinite; the last good checkpoint is kept."""
 
@@ -340,7 +346,7 @@ class SeedRun:
         self.rngs = {"envs": self.envs.rng, "eval_envs": self.eval_envs.rng, "actions": self.action_rng}
         self.distance_to_goal = task.goal_distance_cells()
         key, key_init = jax.random.split(jax.random.key(config.seed))
-        capacity = max(config.buffer_steps // (task.episode_length + 1), config.num_envs)
+        capacity = buffer_capacity(config, task.episode_length)
         initial_state = init_train_state(key_init, config, task.obs_dim, task.action_dim)
         empty_buffer = init_buffer(capacity, task.episode_length, task.obs_dim, task.action_dim)
         self.arrays = {

@@ -29,7 +29,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
 import tasks  # noqa: E402
-from rundir import read_checkpoint  # noqa: E402
+from analysis import read_similarity, similarity_grid  # noqa: E402
+from config import Config  # noqa: E402
+from rundir import last_row, read_checkpoint  # noqa: E402
+from training import buffer_capacity  # noqa: E402
 
 
 def future_weights(episode_length: int, gamma: float) -> np.ndarray:
@@ -53,20 +56,18 @@ def window_successes(successes: np.ndarray, window: int, episode: int) -> int:
 
 
 def describe(run_dir: Path) -> dict:
-    config = json.loads((run_dir / "config.json").read_text())
-    task = tasks.get_task(config["task"])
+    config = Config.from_json(json.loads((run_dir / "config.json").read_text()))
+    task = tasks.get_task(config.task)
     with open(run_dir / "episodes.csv") as f:
         successes = np.array([int(row["single_goal_success"]) for row in csv.DictReader(f)])
-    arrays, _ = read_checkpoint(run_dir)
-    size = int(arrays["['buffer'].size"])
-    observations = arrays["['buffer'].observations"][:size]
-    capacity = arrays["['buffer'].observations"].shape[0]
+    arrays, _ = read_checkpoint(run_dir)  # the stored episodes only
+    observations = arrays["['buffer'].observations"]
+    capacity = buffer_capacity(config, task.episode_length)
     near = np.asarray(task.success(observations, task.single_goal))
-    fraction = goal_fraction(observations, near, config["gamma"])
+    fraction = goal_fraction(observations, near, config.gamma)
     first = int(np.argmax(successes)) + 1 if successes.any() else None
-    last = json.loads((run_dir / "metrics.jsonl").read_text().splitlines()[-1])
-    final_map = json.loads((run_dir / "similarity.jsonl").read_text().splitlines()[-1])
-    values = np.array([[np.nan if v is None else v for v in row] for row in final_map["value"]], dtype=float)
+    last = last_row(run_dir)
+    values = similarity_grid(read_similarity(run_dir)[-1])
     goal_cell = tuple(tasks.cell_of(task.single_goal, values.shape))
     return {
         "run": str(run_dir), "episodes": len(successes), "first_success": first,
@@ -75,7 +76,7 @@ def describe(run_dir: Path) -> dict:
                                if first else 0),
         "window_at_end": window_successes(successes, capacity, len(successes)),
         "buffer_episodes_at_goal": int(near.any(axis=1).sum()),
-        "goal_fraction": fraction, "goal_rows_per_batch": fraction * config["batch_size"],
+        "goal_fraction": fraction, "goal_rows_per_batch": fraction * config.batch_size,
         "eval_success": last.get("eval/success"), "eval_end_cells": last.get("eval/final_goal_distance_cells"),
         "peak_cell": [int(i) for i in np.unravel_index(np.nanargmax(values), values.shape)],
         "below_peak_at_goal": float(np.nanmax(values) - values[goal_cell]),
