@@ -255,12 +255,23 @@ def q_value(q: list[Params] | Params, state, action, goal) -> jax.Array:
 def representations(params: Params, state, action, goal) -> tuple[jax.Array, jax.Array]:
     """φ(s_i, a_i) and ψ(g_i) of the inner critic, each (B, d). With ``repr_norm`` (the release's networks.py,
     ``repr_norm`` and ``repr_norm_temp``) both are unit vectors, and φ is then divided by exp(s)."""
+    return sa_representation(params, state, action), goal_representation(params, goal)
+
+
+def sa_representation(params: Params, state, action) -> jax.Array:
+    """φ(s_i, a_i), (B, d): see ``representations``."""
     sa_repr = network(params["sa_encoder"], jnp.concatenate([state, action], axis=-1))
-    g_repr = network(params["g_encoder"], goal)
     if "log_temperature" in params:
         sa_repr = sa_repr / jnp.linalg.norm(sa_repr, axis=-1, keepdims=True) / jnp.exp(params["log_temperature"])
+    return sa_repr
+
+
+def goal_representation(params: Params, goal) -> jax.Array:
+    """ψ(g_i), (B, d): see ``representations``."""
+    g_repr = network(params["g_encoder"], goal)
+    if "log_temperature" in params:
         g_repr = g_repr / jnp.linalg.norm(g_repr, axis=-1, keepdims=True)
-    return sa_repr, g_repr
+    return g_repr
 
 
 def l2_distance(x: jax.Array, y: jax.Array) -> jax.Array:
@@ -283,11 +294,14 @@ def critic_logits(params: Params, state, action, goal, energy: str = "dot") -> j
     return sa_repr @ g_repr.T  # logits[i, j] = φ(s_i, a_i)·ψ(g_j)
 
 
-def critic_value(params: Params, state, action, goal, energy: str = "dot") -> jax.Array:
-    """The diagonal ``f(s_i, a_i, g_i)`` alone, without the B×B matrix. (B,)."""
+def critic_value(params: Params, state, action, goal, energy: str = "dot", goal_rows=None) -> jax.Array:
+    """The diagonal ``f(s_i, a_i, g_i)`` alone, without the B×B matrix. (B,). Given ``goal_rows``, row i is
+    scored against ``goal[goal_rows[i]]`` instead, and ψ is computed once per row of ``goal``."""
     if "q" in params:
-        return q_value(params["q"], state, action, goal)
+        return q_value(params["q"], state, action, goal if goal_rows is None else goal[goal_rows])
     sa_repr, g_repr = representations(params, state, action, goal)
+    if goal_rows is not None:
+        g_repr = g_repr[goal_rows]
     if energy == "neg-l2":
         return -l2_distance(sa_repr, g_repr)
     return jnp.sum(sa_repr * g_repr, axis=-1)
@@ -381,17 +395,20 @@ def critic_loss(critic_params: Params, batch: Batch, config: Config) -> tuple[ja
 # 5. The actor loss, Eq. (eq:actor-loss)
 
 
-def actor_goals(batch: Batch, config: Config) -> tuple[jax.Array, jax.Array]:
-    """(states, goals) the actor is trained on.
+def actor_goals(batch: Batch, config: Config) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """(states, goals, rows) the actor is trained on: its row k is asked to reach ``goals[rows[k]]`` from
+    ``states[k]``.
 
     'mixed' (as released): 2B rows, [s; s] against [future goals; goals rolled by one row], so that row
-    B + i is asked to reach g_{i-1}, another episode's future state. 'single' (the ablation of
-    ``fig:ablations``): B rows, each with its episode's commanded goal s*."""
+    B + i is asked to reach g_{i-1}, another episode's future state. The rolled goals are the same B future
+    states, so ``goals`` holds them once and ``rows`` = [0, ..., B-1; B-1, 0, ..., B-2]: ψ of the 2B goals
+    is ψ of B goals, rolled. 'single' (the ablation of ``fig:ablations``): B rows, each with its episode's
+    commanded goal s*."""
+    rows = jnp.arange(batch.state.shape[0])
     if config.actor_goals == "single":
-        return batch.state, batch.commanded_goal
-    rolled = jnp.roll(batch.future_state, 1, axis=0)  # rolled[i] = g_{i-1}
-    return (jnp.concatenate([batch.state, batch.state]),
-            jnp.concatenate([batch.future_state, rolled]))
+        return batch.state, batch.commanded_goal, rows
+    return (jnp.concatenate([batch.state, batch.state]), batch.future_state,
+            jnp.concatenate([rows, jnp.roll(rows, 1)]))  # jnp.roll(rows, 1)[i] = i - 1
 
 
 def actor_loss(policy_params: Params, critic_params: Params, log_alpha: jax.Array, batch: Batch,
@@ -399,12 +416,12 @@ def actor_loss(policy_params: Params, critic_params: Params, log_alpha: jax.Arra
     """mean_k [ α·log π(a_k | s_k, g_k) - f(s_k, a_k, g_k) ], a_k ~ π(· | s_k, g_k) reparameterised.
 
     Only the diagonal of the critic is needed: each row is scored against its own goal."""
-    states, goals = actor_goals(batch, config)
-    actions, log_prob = sample_action(policy_params, states, goals, key)
-    values = critic_value(critic_params, states, actions, goals, config.energy)
+    states, goals, rows = actor_goals(batch, config)
+    actions, log_prob = sample_action(policy_params, states, goals[rows], key)
+    values = critic_value(critic_params, states, actions, goals, config.energy, rows)
     alpha = 0.0 if config.entropy == "off" else jnp.exp(log_alpha)
     loss = jnp.mean(alpha * log_prob - values)
-    return loss, {"actor_loss": loss, **policy_metrics(policy_params, states, goals, log_prob)}
+    return loss, {"actor_loss": loss, **policy_metrics(policy_params, states, goals[rows], log_prob)}
 
 
 def policy_metrics(policy_params: Params, states, goals, log_prob) -> dict:
@@ -455,16 +472,24 @@ def new_train_state(critic_params: Params, policy_params: Params, config: Config
 
 
 def update(state: TrainState, batch: Batch, key: jax.Array, config: Config) -> tuple[TrainState, dict]:
-    """One SGD step on the critic and the actor (and α). The actor is scored by the pre-update critic."""
-    critic_grads, critic_metrics = jax.grad(critic_loss, has_aux=True)(state.critic_params, batch, config)
-    policy_grads, actor_metrics = jax.grad(actor_loss, has_aux=True)(
-        state.policy_params, state.critic_params, state.log_alpha, batch, key, config)
+    """One SGD step on the critic and the actor (and α). The actor is scored by the pre-update critic, held
+    fixed by ``stop_gradient``: one gradient of the sum of the two losses is each loss's own gradient, and
+    lets XLA compute ψ of the future goals once for both."""
+
+    def losses(critic_params, policy_params):
+        critic, critic_metrics = critic_loss(critic_params, batch, config)
+        actor, actor_metrics = actor_loss(policy_params, jax.lax.stop_gradient(critic_params), state.log_alpha,
+                                          batch, key, config)
+        return critic + actor, {**critic_metrics, **actor_metrics}
+
+    (critic_grads, policy_grads), metrics = jax.grad(losses, argnums=(0, 1), has_aux=True)(
+        state.critic_params, state.policy_params)
     alpha_grad = None
     if config.entropy == "adaptive":
-        alpha_grad = jax.grad(alpha_loss)(state.log_alpha, actor_metrics["entropy"], config.target_entropy)
+        alpha_grad = jax.grad(alpha_loss)(state.log_alpha, metrics["entropy"], config.target_entropy)
     new_state = apply_gradients(state, config, critic_grads, policy_grads, alpha_grad)
     alpha = jnp.zeros(()) if config.entropy == "off" else jnp.exp(state.log_alpha)
-    return new_state, {**critic_metrics, **actor_metrics, "alpha": alpha}
+    return new_state, {**metrics, "alpha": alpha}
 
 
 def apply_gradients(state: TrainState, config: Config, critic_grads: Params, policy_grads: Params,

@@ -49,7 +49,8 @@ import tasks
 config = sm.make_config("default")
 batch = sm.Batch(*(np.arange(8, dtype=np.float32)[:, None] * np.ones((1, 2), np.float32) + k
                    for k in (0.0, 0.0, 100.0, 200.0)))
-states, goals = sm.actor_goals(batch, config)
+states, distinct_goals, rows = sm.actor_goals(batch, config)  # row k is asked to reach distinct_goals[rows[k]]
+goals = distinct_goals[rows]  # the 2B goals written out; the critic computes ψ once per distinct goal
 print("states:", np.asarray(states[:, 0]))
 print("goals: ", np.asarray(goals[:, 0]), " (100 + i: own future; then rolled)")
 assert np.array_equal(states, np.concatenate([batch.state, batch.state]))  # 2B rows

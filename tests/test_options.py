@@ -210,9 +210,9 @@ def test_the_critic_loss_and_the_actor_score_with_the_configured_energy():
     assert float(metrics["logits_pos"]) == pytest.approx(float(jnp.mean(jnp.diag(logits))), rel=1e-6)
     policy = sm.init_policy(KEY, config, 2, 2)
     loss, _ = sm.actor_loss(policy, params, jnp.zeros(()), batch, KEY, config)
-    states, goals = sm.actor_goals(batch, config)
-    actions, _ = sm.sample_action(policy, states, goals, KEY)
-    values = sm.critic_value(params, states, actions, goals, "neg-l2")
+    states, goals, rows = sm.actor_goals(batch, config)
+    actions, _ = sm.sample_action(policy, states, goals[rows], KEY)
+    values = sm.critic_value(params, states, actions, goals[rows], "neg-l2")
     assert float(loss) == pytest.approx(-float(jnp.mean(values)), rel=1e-6) and float(loss) > 0
 
 

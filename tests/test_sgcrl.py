@@ -333,18 +333,55 @@ def test_critic_loss_at_init_is_about_log_b_plus_the_regulariser():
 
 def test_actor_goals_are_future_states_then_goals_rolled_by_one_row():
     batch = random_batch()
-    states, goals = sm.actor_goals(batch, small_config())
-    assert states.shape == goals.shape == (32, 2)
+    states, goals, rows = sm.actor_goals(batch, small_config())
+    assert states.shape == goals[rows].shape == (32, 2)
     assert np.array_equal(states[:16], batch.state) and np.array_equal(states[16:], batch.state)
-    assert np.array_equal(goals[:16], batch.future_state)
+    assert np.array_equal(goals, batch.future_state)  # the B distinct goals, each once
+    assert np.array_equal(goals[rows][:16], batch.future_state)
     for i in range(16):
-        assert np.array_equal(goals[16 + i], batch.future_state[i - 1])
+        assert np.array_equal(goals[rows][16 + i], batch.future_state[i - 1])
 
 
 def test_single_goal_actor_ablation_uses_the_commanded_goal():
     batch = random_batch()
-    states, goals = sm.actor_goals(batch, small_config(actor_goals="single"))
-    assert np.array_equal(states, batch.state) and np.array_equal(goals, batch.commanded_goal)
+    states, goals, rows = sm.actor_goals(batch, small_config(actor_goals="single"))
+    assert np.array_equal(states, batch.state) and np.array_equal(goals[rows], batch.commanded_goal)
+
+
+@pytest.mark.parametrize("critic,energy", [("inner", "dot"), ("inner", "neg-l2"), ("monolithic", "dot")])
+def test_actor_values_on_shared_goals_are_the_critic_on_each_rows_own_goal(critic, energy):
+    """ψ of the actor's 2B goals is computed once per distinct goal; each row must still get f(s_k, a_k, g_k)
+    with its own goal, here against the critic evaluated on the 2B goals written out."""
+    config = small_config(critic=critic, energy=energy, batch_size=8 if critic == "monolithic" else 16)
+    batch = random_batch(config.batch_size)
+    params = sm.init_critic(KEY, config, 2, 2)
+    states, goals, rows = sm.actor_goals(batch, config)
+    actions = jnp.asarray(np.random.default_rng(1).uniform(-1, 1, (len(states), 2)), jnp.float32)
+    shared = sm.critic_value(params, states, actions, goals, energy, rows)
+    written_out = jnp.concatenate([batch.future_state, jnp.roll(batch.future_state, 1, axis=0)])
+    np.testing.assert_allclose(shared, sm.critic_value(params, states, actions, written_out, energy),
+                               rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("entropy", ["off", "adaptive"])
+def test_one_gradient_of_both_losses_is_each_losss_own_gradient(entropy):
+    """``update`` takes one gradient of critic + actor, the actor seeing the critic through stop_gradient: the
+    critic's gradient must be its loss's alone and the policy's the actor loss's alone."""
+    config = small_config(entropy=entropy)
+    state = sm.init_train_state(KEY, config, 2, 2)
+    batch = random_batch()
+    key = jax.random.key(7)
+    critic_grads, _ = jax.grad(sm.critic_loss, has_aux=True)(state.critic_params, batch, config)
+    policy_grads, _ = jax.grad(sm.actor_loss, has_aux=True)(state.policy_params, state.critic_params,
+                                                             state.log_alpha, batch, key, config)
+    alpha_grad = None if entropy == "off" else jax.grad(sm.alpha_loss)(
+        state.log_alpha, sm.actor_loss(state.policy_params, state.critic_params, state.log_alpha, batch, key,
+                                       config)[1]["entropy"], config.target_entropy)
+    expected = sm.apply_gradients(state, config, critic_grads, policy_grads, alpha_grad)
+    updated, _ = sm.update(state, batch, key, config)
+    for got, want in zip(jax.tree.leaves(updated), jax.tree.leaves(expected)):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(updated.critic_params["g_encoder"][0]["w"], state.critic_params["g_encoder"][0]["w"])
 
 
 def test_actor_gradient_reaches_only_the_policy_and_entropy_off_means_alpha_zero():
