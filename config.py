@@ -58,8 +58,8 @@ class Config:
     target_entropy: float = _param(0.0, "Entropy that '--entropy adaptive' steers the policy to: 0 as the paper's "
                                         "text says; -2 (= -dim(A) on the maze, SAC's usual target) lets its std "
                                         "shrink further (measured, with the default critic: fewer seeds explore); "
-                                        "with --repr-norm --actor-goals single, -1 and -2 solved 11 and 12 of 20 "
-                                        "spiral seeds by 2M env steps, target 0 5 (BENCHMARKS.md).")
+                                        "with --repr-norm --actor-goals single, -2 solved 16 of 20 spiral seeds "
+                                        "by 4M env steps, -1 13, target 0 5 (BENCHMARKS.md).")
     batch_size: int = _param(256, "Minibatch size B: rows of the B×B logits matrix.")
     batches: str = _param("iid", "Rows of a batch: 'iid' = each its own episode and time; 'episodes' = each "
                                  "fused call walks B episodes through consecutive times, as the release does.")
