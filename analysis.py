@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 import tasks
-from config import CHOICES
+from config import CHOICES, not_applicable, paper_value
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -42,7 +42,9 @@ def variant_name(settings: dict[str, str]) -> str:
 
 def ablation_variants(base, varied: dict[str, list[str]]) -> dict[str, object]:
     """The configs to compare: every combination of the values of each varied axis, the base config's value
-    first. ``base`` is a ``sgcrl_mini.Config``; returns ``{variant name: Config}``."""
+    first. A variant leaves at the paper's value what its learner cannot use (``config.not_applicable``: the
+    default's bounded critic under the monolithic critic or a baseline). ``base`` is a ``sgcrl_mini.Config``;
+    returns ``{variant name: Config}``."""
     for axis, values in varied.items():
         if axis not in AXES:
             raise ValueError(f"unknown ablation axis {axis!r}; allowed: {', '.join(AXES)}")
@@ -56,7 +58,9 @@ def ablation_variants(base, varied: dict[str, list[str]]) -> dict[str, object]:
     variants = {}
     for combination in itertools.product(*axes.values()):
         settings = dict(zip(axes, combination))
-        variants[variant_name(settings)] = dataclasses.replace(base, **settings)
+        learner = {name: settings.get(name, getattr(base, name)) for name in ("algo", "critic", "explore")}
+        paper = {name: paper_value(name) for name in not_applicable(**learner) - set(settings)}
+        variants[variant_name(settings)] = dataclasses.replace(base, **{**paper, **settings})
     return variants
 
 

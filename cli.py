@@ -438,10 +438,12 @@ def ablate(
                                             "the paper's fig:baselines (SAC on the sparse reward, SAC + HER)."),
     critic: Optional[str] = typer.Option(None, metavar="monolithic",
                                          help="Compare the inner-product critic with this one; both run at batch "
-                                              "32, as in the paper."),
+                                              "32, as in the paper, the monolithic one without --repr-norm."),
     explore: Optional[str] = typer.Option(None, metavar="multi",
-                                          help="Compare single-goal exploration with this one."),
-    actor_goals: Optional[str] = typer.Option(None, metavar="single", help="Compare mixed actor goals with these."),
+                                          help="Compare single-goal exploration with this one, whose actor "
+                                               "learns the sampled goals it is commanded with (mixed goals)."),
+    actor_goals: Optional[str] = typer.Option(None, metavar="|".join(CHOICES["actor_goals"]),
+                                              help="Compare the preset's actor goals with these."),
     entropy: Optional[str] = typer.Option(None, metavar="|".join(ENTROPY_MODES),
                                           help="Compare the preset's entropy setting with this one."),
     grid: Optional[str] = typer.Option(None, help="Comma-separated axes to cross with all their values, e.g. "
@@ -539,6 +541,10 @@ def ablate(
     console.print(f"[bold]sgcrl-mini ablate[/] {len(variants)} variants x {len(seed_list)} seeds: {len(jobs_)} "
                   f"group(s) to train on {min(workers, max(len(jobs_), 1))} {backend} worker(s), {done} run(s) "
                   f"finished already -> {out}")
+    for variant, config in variants.items():  # what a variant's learner made it leave at the paper's value
+        others = {k: v for k, v in config.to_json().items() if k not in varied and v != base.to_json()[k]}
+        if others:
+            console.print(f"{variant} also sets " + ", ".join(f"{k}={v}" for k, v in others.items()))
     display = Display(base.env_steps, [f"{v} {s}" for v in variants for s in seed_list])
 
     def watch():

@@ -57,9 +57,9 @@ class Config:
                                  "SAC always adapts α toward entropy -dim(A).")
     target_entropy: float = _param(0.0, "Entropy that '--entropy adaptive' steers the policy to: 0 as the paper's "
                                         "text says; -2 (= -dim(A) on the maze, SAC's usual target) lets its std "
-                                        "shrink further (measured, with the default critic: fewer seeds explore); "
-                                        "with --repr-norm --actor-goals single, -2 solved 16 of 20 spiral seeds "
-                                        "by 4M env steps, -1 13, target 0 5 (BENCHMARKS.md).")
+                                        "shrink once the noise has found s*: with --repr-norm --actor-goals single "
+                                        "(the default preset's) -2 solved 16 of 20 spiral seeds by 4M env steps, "
+                                        "-1 13, 0 5; with the paper's critic fewer seeds explore (BENCHMARKS.md).")
     batch_size: int = _param(256, "Minibatch size B: rows of the B×B logits matrix.")
     batches: str = _param("iid", "Rows of a batch: 'iid' = each its own episode and time; 'episodes' = each "
                                  "fused call walks B episodes through consecutive times, as the release does.")
@@ -186,22 +186,44 @@ class Config:
         return cls(**data)
 
 
-# `paper` is tab:hyperparameters exactly: one update of batch 256 per environment step. `default` changes only
-# engineering knobs (parallel envs, replay ratio, batch size, network width) and the entropy option, which make
-# the same algorithm cheaper on a CPU; BENCHMARKS.md records the measurements behind each. Batch 32 and 8M env
-# steps (about 10 minutes on one core): on the spiral, seeds 0-4 reached evaluation success >= 0.9 in four of
-# five, in a median of 454 s, against two of five within 20 minutes at batch 64 and one within 31 minutes at
-# batch 256; batch 16 did worse again; over seeds 0-9 at batch 32, five of ten (section 3).
+# `paper` is tab:hyperparameters exactly: one update of batch 256 per environment step. `default` is a
+# miniature of it for a CPU, and BENCHMARKS.md records the measurements behind each value. Its engineering knobs
+# (16 envs, 0.25 updates per env step, batch 32, 64-64 networks) make the same algorithm about 100x cheaper
+# (section 3). At that scale the paper's critic and actor parked most seeds (3 of seeds 0-9 solved by 8M env
+# steps); three options that published work backs then met the rule fixed for a new default (>= 8 of seeds 0-9
+# and >= 7 of seeds 100-109 solved at its budget), 8 and 8 by 4M env steps (section 9): the release's bounded
+# critic (its repr_norm and repr_norm_temp switches), the actor trained on s* alone (the analysis of Bastankhah
+# et al. 2026) and SAC's entropy target -dim(A) = -2 (Haarnoja et al. 2018) for the adaptive α.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "default": {"num_envs": 16, "updates_per_env_step": 0.25, "hidden": (64, 64), "batch_size": 32,
-                "entropy": "adaptive", "env_steps": 8_000_000},
+                "entropy": "adaptive", "target_entropy": -2.0, "repr_norm": True, "actor_goals": "single",
+                "env_steps": 4_000_000},
 }
+
+
+def not_applicable(algo: str = "sgcrl", critic: str = "inner", explore: str = "single") -> set[str]:
+    """The fields whose preset value a run with this learner, critic and exploration leaves at the paper's: a
+    baseline has none of SGCRL's critic options, the monolithic critic no φ and ψ to normalise or compare, and
+    an actor commanded with sampled goals must learn them (actor goals 'mixed'). ``make_config`` and the
+    ablation variants apply it where the setting was not asked for by name."""
+    if algo != "sgcrl":
+        return {*SGCRL_OPTIONS_OFF, "critic", "actor_goals"}
+    return ({"repr_norm", "energy"} if critic == "monolithic" else set()) | \
+        ({"actor_goals"} if explore == "multi" else set())
+
+
+def paper_value(name: str) -> Any:
+    """A field's value in the paper's configuration (``Config``'s default)."""
+    return Config.__dataclass_fields__[name].default
 
 
 def make_config(preset: str = "default", **overrides: Any) -> Config:
     """The preset's config with ``overrides`` applied (``None`` values are ignored)."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; allowed: {', '.join(PRESETS)}")
-    values = {**PRESETS[preset], **{k: v for k, v in overrides.items() if v is not None}}
+    given = {k: v for k, v in overrides.items() if v is not None}
+    values = {**PRESETS[preset], **given}
+    for name in not_applicable(**{k: values[k] for k in ("algo", "critic", "explore") if k in values}) - set(given):
+        values.pop(name, None)
     return Config(**values)

@@ -5,6 +5,10 @@
 # as an inner product of two learned representations,
 # $$f(s, a, g) = \phi(s, a)^\top \psi(g),$$
 # with $\phi$ and $\psi$ two MLPs (256-256-64 in the paper; not normalised, no temperature).
+# This notebook trains that critic. The default preset bounds it (`repr_norm`: $\phi$ and $\psi$ scaled
+# to unit length, $\phi$ then divided by a learned temperature, the release's own switches), which bounds every
+# logit, and with it the row offsets $c(s, a)$ shown below; notebook 7 shows what the unbounded critic's
+# extrapolation does.
 #
 # It is trained as a classifier. Take a batch of $B$ rows $(s_i, a_i, g_i)$ where $g_i$ is a future state of
 # row $i$'s own episode (notebook 2). The $B \times B$ matrix $L_{ij} = \phi(s_i, a_i)^\top \psi(g_j)$ should
@@ -34,7 +38,7 @@ import sgcrl_mini as sm
 import tasks
 
 spiral = tasks.get_task("spiral")
-config = sm.make_config("default", batch_size=64)
+config = sm.make_config("default", batch_size=64, repr_norm=False)  # the paper's critic (below)
 B = config.batch_size
 
 

@@ -43,10 +43,11 @@ import tasks
 # %% [markdown]
 # ## The actor's goals
 #
-# Row $B + i$ of the actor's batch is asked to reach $g_{i-1}$, the future state of another episode:
+# In the paper's actor loss (`actor_goals="mixed"`), row $i$ of the actor's batch is asked to reach its own
+# future state $g_i$ and row $B + i$ to reach $g_{i-1}$, the future state of another episode:
 
 # %%
-config = sm.make_config("default")
+config = sm.make_config("default", actor_goals="mixed")
 batch = sm.Batch(*(np.arange(8, dtype=np.float32)[:, None] * np.ones((1, 2), np.float32) + k
                    for k in (0.0, 0.0, 100.0, 200.0)))
 states, distinct_goals, rows = sm.actor_goals(batch, config)  # row k is asked to reach distinct_goals[rows[k]]
@@ -56,6 +57,17 @@ print("goals: ", np.asarray(goals[:, 0]), " (100 + i: own future; then rolled)")
 assert np.array_equal(states, np.concatenate([batch.state, batch.state]))  # 2B rows
 assert np.array_equal(goals[:8], batch.future_state) and np.array_equal(goals[8:], np.roll(batch.future_state, 1, 0))
 assert not np.isin(np.asarray(batch.commanded_goal), np.asarray(goals)).any()  # s* (here 200 + i) is not a goal
+
+# %% [markdown]
+# The default preset asks every row for its episode's commanded goal instead, $s^*$ on a single-goal run
+# (`actor_goals="single"`): the actor then maximises the similarity to $s^*$ alone, the reading of Bastankhah
+# et al. (2026). At the default's scale this, with the bounded critic and a lower entropy target, solved 16 of 20
+# spiral seeds by 4M env steps where the mixed goals solved 3 of 10 by 8M (README, "Status of the spiral").
+
+# %%
+states, distinct_goals, rows = sm.actor_goals(batch, sm.make_config("default"))
+print("single:", np.asarray(states[:, 0]), "->", np.asarray(distinct_goals[rows][:, 0]))
+assert np.array_equal(distinct_goals[rows], batch.commanded_goal) and len(states) == 8  # B rows, each asked for s*
 
 # %% [markdown]
 # ## A short SGCRL run on the spiral
@@ -90,37 +102,36 @@ display(Image(filename=run_dir / "plot.png"))
 #
 # The right panel draws the evaluation trajectory at points of training, from dark (early) to bright
 # (late). In the paper, the trajectories move outward along the corridor before the first success. In this
-# implementation they do too, but late: usually for its first million or so env steps the learned policy drives
-# straight toward $(10, 10)$ and stops in the corner of cell $(7, 6)$, 51 cells from the goal. $\psi(s^*)$ is
+# implementation they do too, but late: usually for its first few hundred thousand env steps, often a million,
+# the learned policy drives straight toward $(10, 10)$ and stops in the corner of cell $(7, 6)$, 51 cells from
+# the goal. $\psi(s^*)$ is
 # the critic's extrapolation (notebook 3), and it rises in a straight line toward $(10, 10)$ (BENCHMARKS.md,
 # Findings), so the greedy action points down-right, into that corner. A run of this notebook's size shows
-# only that fixed point: every evaluation ends there or one cell short of it, in $(6, 6)$, and none succeeds.
-# Over millions of env steps some seeds let go of the corner, and then their episodes run along the whole
-# corridor within a few hundred thousand env steps; most seeds never do (README, "Status of the spiral": with
-# the default preset, 1 of 10 seeds solved the spiral within 4M env steps, 3 of 10 within 8M). The next section
-# shows a seed that did.
+# only that fixed point: most evaluations end there, and none succeeds. Later most seeds let go of the corner,
+# and then their episodes run along the whole corridor within a hundred thousand env steps (README, "Status of
+# the spiral": with the default preset, 8 of 10 seeds solved the spiral by 4M env steps, in a median of 1.3M).
+# The next section shows a seed that did.
 
 # %%
 print("where each evaluation ended, in cells from s* along the corridor:",
       [row["eval/final_goal_distance_cells"] for row in rows])
 assert tasks.maze_distances(spiral.walls, (7, 6))[10, 10] == 51
 ends = [row["eval/final_goal_distance_cells"] for row in rows]
-assert summary["best_eval_success"] == 0 and set(ends) <= {51, 52} and ends.count(51) > 0.8 * len(ends)
+assert summary["best_eval_success"] == 0 and ends.count(51) > 0.8 * len(ends)
 
 # %% [markdown]
 # ## A seed in which exploration emerges
 #
-# `results/spiral_emergence_seed0.json` is the record of one long run (seed 0 of
-# `sgcrl-mini train spiral --seeds 0-9 --steps 4000000 --refresh-every 5`, the release's within-episode policy
-# refresh; 1 h 46 min for the ten seeds on two cores; the record is written by
-# `python benchmarks/results_files.py emergence runs/refresh5/seed0 results/spiral_emergence_seed0.json
-# 1000000,2500800,2851200,4000000`): its evaluations, the closest approach of its
-# training episodes to $s^*$, and the greedy evaluation trajectory at four points. For 2.5M env steps it is
-# the run above, parked in the corner; then, with no reward and nothing changed, its training episodes go
-# farther along the corridor, reach $s^*$, and the greedy policy follows them.
+# `results/spiral_emergence_default_seed2.json` is the record of one long run (seed 2 of the default's
+# `sgcrl-mini train spiral --seeds 0-9`, 1,977 s for the ten seeds on two cores; the record is written by
+# `python benchmarks/results_files.py emergence runs/default/seed2 results/spiral_emergence_default_seed2.json
+# 1000000,1100800,1190400,4000000`): its evaluations, the closest approach of its training episodes to $s^*$,
+# and the greedy evaluation trajectory at four points. For 1M env steps its greedy episodes end 45 or more
+# cells from $s^*$; then, with no reward and nothing changed, its training episodes go round the corridor
+# within 0.1M env steps, reach $s^*$, and the greedy policy follows them.
 
 # %%
-record = json.loads((Path(analysis.__file__).parent / "results" / "spiral_emergence_seed0.json").read_text())
+record = json.loads((Path(analysis.__file__).parent / "results" / "spiral_emergence_default_seed2.json").read_text())
 evals, episodes = record["evaluations"], record["episodes"]
 
 figure = Figure(figsize=(12, 4), layout="constrained")
@@ -149,8 +160,8 @@ past_warmup = np.array(episodes["env_steps"])[np.argmax(np.array(episodes["close
 print(f"warm-up's frontier: {frontier:.0f} cells from s*; episodes first went past it by {past_warmup:,} env "
       f"steps; first successful training episode: episode {record['first_success_episode']:,}; first greedy "
       f"evaluation with success >= 0.9 at {first_good:,} env steps")
-assert (ends[steps <= 2_500_000] >= 51).all()  # parked: every evaluation ends in the corner or behind it
-assert 2_500_000 < past_warmup < record["first_success_episode"] * spiral.episode_length < first_good < 3_000_000
+assert (ends[steps <= 1_000_000] >= 45).all()  # parked: every evaluation ends 45 cells or more from s*
+assert past_warmup < 1_000_000 < record["first_success_episode"] * spiral.episode_length < first_good < 1_200_000
 assert evals["eval_success"][-1] >= 0.9  # the episodes led, the greedy policy followed, and it stayed solved
 
 # %% [markdown]

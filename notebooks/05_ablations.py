@@ -81,7 +81,7 @@ assert single["cells_visited"] == free_cells if TASK == "open" else single["cell
 
 # %%
 spiral = tasks.get_task("spiral")
-config = sm.make_config("default", batch_size=64)
+config = sm.make_config("default", batch_size=64, repr_norm=False)  # the paper's ψ; the default's has unit length
 rng = np.random.default_rng(0)
 envs = spiral.make_envs(64, seed=0)
 episodes = sm.collect_episodes(envs, lambda s, g, t: rng.uniform(-1, 1, (64, 2)), multi_goal=False)
@@ -143,7 +143,7 @@ assert peaks == [(11.0, 11.0)] * 2 and lows == [(0.0, 0.0)] * 2 and norms.max() 
 #
 # * **SGCRL against the reward-driven baselines on the u-maze** (fig. `baselines`): at 64k env steps SAC + HER,
 #   given the sparse reward and relabelled goals, solves it where SGCRL does not.
-# * **The same on the spiral**, at the default 8M env steps: SAC + HER parks in every seed for its first 4M and
+# * **The same on the spiral**, at 8M env steps (the default before 2026-12-21, the paper's critic): SAC + HER parks in every seed for its first 4M and
 #   reaches s* in two seeds near the end, more than twice as many episodes in as the SGCRL settings whose seeds
 #   reach it (the within-episode refresh, the paper's update ratio; none of either solves reliably).
 # * **The impossible goal against a reachable one in the same place** (fig. `impossible`): both agents head
@@ -227,7 +227,8 @@ for data in ("maze", "warmup"):
     assert held_out[f"{data}/monolithic"][1] > held_out[f"{data}/inner"][1]
 
 # %% [markdown]
-# At the default's full budget, 8M env steps, the same grid's four cells (`sgcrl-mini ablate --grid
+# With the default as it was before 2026-12-21 (the paper's critic and mixed actor goals, target entropy 0) at
+# its 8M env steps, the same grid's four cells (`sgcrl-mini ablate --grid
 # explore,actor-goals`, 53, 42, 53 and 41 minutes on two cores on a fast day). Now the single-goal default solves
 # some seeds, and both of the paper's comparisons point its way: single-goal collection with the mixed actor
 # loss solves more seeds than a single-goal actor loss (fig. `ablations`) and than range-of-difficulties

@@ -13,10 +13,10 @@
 # results (no training here). Every run of `sgcrl-mini train` on a maze logs, at every evaluation, the **goal
 # similarity map**: for each free cell $c$, $f(c, \pi(c, s^*), s^*)$ with the greedy action commanded with $s^*$
 # (`similarity.jsonl`; `sgcrl-mini plot RUN` draws it). The record read here holds two seeds of one real
-# ten-seed run of the default preset,
+# ten-seed run of the default preset as it was before 2026-12-21, with the paper's unbounded critic,
 #
 # ```
-# sgcrl-mini train spiral --seeds 0-9 --steps 4000000 --out runs/default-4m
+# sgcrl-mini train spiral --seeds 0-9 --steps 4000000 --no-repr-norm --actor-goals mixed --target-entropy 0 --out runs/default-4m
 # python benchmarks/results_files.py similarity results/why-it-explores.json 10 runs/default-4m/seed5 runs/default-4m/seed6
 # ```
 #
@@ -201,7 +201,9 @@ assert share > 0.8 and after_solved < 0.3
 # peak left $s^*$ for the corridor (the top-right corner, (1, 10)), the episodes reached $s^*$, and, a million
 # env steps later, the greedy policy stopped obeying the straight line (the last two fractions). In this
 # picture a bounded critic, one whose values over unseen cells cannot run away, is the experiment to try next.
+# It was tried: the default preset now bounds the critic (`repr_norm`) and, with the actor trained on $s^*$ and
+# a lower entropy target, solves 16 of 20 spiral seeds by 4M env steps (README, "Status of the spiral").
 #
 # *Further exercises.* (1) Does a seed's `similarity/unvisited_max` in `metrics.jsonl` predict, early on, whether
-# it will park? Compare the ten seeds of a `--seeds 0-9` run. (2) Train with `--repr-norm`, which bounds the
+# it will park? Compare the ten seeds of a `--seeds 0-9` run. (2) Train with the default, whose `--repr-norm` bounds the
 # critic's values to the cosine over a temperature: does the peak leave $s^*$ for the corridor's frontier?

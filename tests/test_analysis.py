@@ -28,10 +28,30 @@ def cli(*args, cwd=ROOT):
 def test_grid_of_two_axes_gives_the_four_runs_of_the_papers_ablation():
     base = sm.make_config("default")
     variants = analysis.ablation_variants(base, {"explore": ["single", "multi"], "actor_goals": ["mixed", "single"]})
-    assert list(variants) == ["explore=single,actor_goals=mixed", "explore=single,actor_goals=single",
-                              "explore=multi,actor_goals=mixed", "explore=multi,actor_goals=single"]
+    assert list(variants) == ["explore=single,actor_goals=single", "explore=single,actor_goals=mixed",
+                              "explore=multi,actor_goals=single", "explore=multi,actor_goals=mixed"]
     assert variants["explore=multi,actor_goals=single"].explore == "multi"
-    assert variants["explore=multi,actor_goals=single"].actor_goals == "single"
+    assert variants["explore=multi,actor_goals=single"].actor_goals == "single"  # named: kept
+
+
+def test_a_variant_leaves_at_the_papers_value_what_its_learner_cannot_use():
+    base = sm.make_config("default")
+    assert (base.repr_norm, base.actor_goals) == (True, "single")
+    critics = analysis.ablation_variants(base, {"critic": ["monolithic"]})
+    inner, monolithic = critics["critic=inner"], critics["critic=monolithic"]
+    assert inner == base and monolithic.repr_norm is False  # the monolithic critic has no φ, ψ to normalise
+    assert dataclasses.replace(monolithic, critic="inner", repr_norm=True) == inner
+    for variant in analysis.ablation_variants(base, {"algo": ["sac", "sac-her"]}).values():
+        if variant.algo != "sgcrl":
+            assert (variant.repr_norm, variant.actor_goals) == (False, "mixed")
+            assert dataclasses.replace(variant, algo="sgcrl", repr_norm=True, actor_goals="single") == base
+    multi = analysis.ablation_variants(base, {"explore": ["multi"]})["explore=multi"]
+    assert multi.actor_goals == "mixed"  # an actor commanded with sampled goals learns them
+    # The command line's settings go the same way; one asked for by name is kept, and checked.
+    assert sm.make_config("default", algo="sac").repr_norm is False
+    assert sm.make_config("default", critic="monolithic").actor_goals == "single"
+    with pytest.raises(ValueError, match="repr_norm must be false with algo sac"):
+        sm.make_config("default", algo="sac", repr_norm=True)
 
 
 def test_critic_ablation_runs_both_critics_at_batch_32_with_the_same_update_ratio():

@@ -72,7 +72,8 @@ def test_a_group_of_configs_that_differ_in_more_than_the_seed_is_refused(tmp_pat
 
 def test_a_group_of_three_learns_to_cross_the_open_room_in_every_seed(tmp_path):
     """One batched program, three seeds: each starts from a policy that misses the goal and ends reaching it."""
-    config = sm.make_config("default", task="open", env_steps=32_000, num_envs=16, hidden=(64, 64), repr_dim=16,
+    # 64k env steps, as tests/test_learning.py: the default's bounded critic holds the goal by then.
+    config = sm.make_config("default", task="open", env_steps=64_000, num_envs=16, hidden=(64, 64), repr_dim=16,
                             batch_size=64, warmup_steps=2_000, updates_per_env_step=0.25, eval_every=800)
     seeds = (1, 2, 3)  # seed 0's untrained greedy policy happens to cross the empty room already
     configs = [dataclasses.replace(config, seed=seed) for seed in seeds]
@@ -80,7 +81,7 @@ def test_a_group_of_three_learns_to_cross_the_open_room_in_every_seed(tmp_path):
     for seed, summary in zip(seeds, summaries):
         first = rows(tmp_path / f"seed{seed}")[0]
         assert first["updates"] == 0 and first["eval/success"] == 0.0
-        assert summary["seed"] == seed and summary["updates"] == 7_600
+        assert summary["seed"] == seed and summary["updates"] == 15_600
         assert summary["final_eval_success"] >= 0.9, seed
 
 

@@ -16,14 +16,17 @@ def train_and_read(tmp_path, **overrides):
 
 
 def test_single_goal_crl_learns_to_cross_the_open_room(tmp_path):
+    # 64k env steps: measured on seeds 0-4, the default holds the goal at the end in 5 of 5; at 32k in 2 of 5
+    # (all 5 reach it, then lose it while α is still 0.17 or more against the bounded logits' order 1), where
+    # the paper's unbounded critic held it in 5 of 5.
     summary, rows = train_and_read(
-        tmp_path, task="open", seed=1, env_steps=32_000, num_envs=16, hidden=(64, 64), repr_dim=16,
+        tmp_path, task="open", seed=1, env_steps=64_000, num_envs=16, hidden=(64, 64), repr_dim=16,
         batch_size=64, warmup_steps=2_000, updates_per_env_step=0.25, eval_every=800)
     # The first evaluation comes before any update: the untrained policy does not reach the goal ...
     assert rows[0]["updates"] == 0 and rows[0]["eval/success"] == 0.0
     # ... and the trained one does, every time.
     assert summary["final_eval_success"] >= 0.9
-    assert summary["updates"] == 7_600
+    assert summary["updates"] == 15_600
 
 
 @pytest.mark.slow

@@ -327,10 +327,10 @@ def test_option_validation_names_the_field_and_its_values(overrides, message):
         sm.make_config("paper", **overrides)
 
 
-def test_the_options_are_off_in_every_preset_and_round_trip_through_json():
-    for preset in sm.PRESETS:
+def test_the_options_are_off_but_the_defaults_bound_and_round_trip_through_json():
+    for preset, repr_norm in (("paper", False), ("default", True)):
         config = sm.make_config(preset)
         assert (config.repr_norm, config.layer_norm, config.energy, config.infonce, config.blocks) == (
-            False, "none", "dot", "forward", 0)
+            repr_norm, "none", "dot", "forward", 0)
     config = small_config(repr_norm=True, layer_norm="actor", energy="neg-l2", infonce="symmetric")
     assert sm.Config.from_json(config.to_json()) == config

@@ -531,7 +531,10 @@ def test_the_default_preset_is_the_one_the_readme_documents_and_benchmarks_measu
              "entropy": {"adaptive": "adaptive α", "off": "α = 0", "fixed": "α = 1"}[default["entropy"]],
              "env_steps": f"{default['env_steps'] / 1e6:g}M env steps",
              "refresh_every": f"refresh every {default.get('refresh_every')} env steps",
-             "warmup_steps": f"{default.get('warmup_steps', 0) / 1e3:g}k warm-up transitions"}
+             "warmup_steps": f"{default.get('warmup_steps', 0) / 1e3:g}k warm-up transitions",
+             "target_entropy": f"target entropy {default.get('target_entropy', 0):g}",
+             "repr_norm": "bounded critic (`--repr-norm`)" if default.get("repr_norm") else "unbounded critic",
+             "actor_goals": f"actor goals `{default.get('actor_goals')}`"}
     assert set(default) <= set(words), set(default) - set(words)
     for name in default:
         assert words[name] in row, (name, words[name])

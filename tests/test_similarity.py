@@ -76,11 +76,11 @@ def test_summaries_split_visited_from_unvisited_cells_and_find_the_peak():
     assert monolithic["similarity/cosine_visited_mean"] is None
 
 
-@pytest.fixture(scope="module")
-def small_run(tmp_path_factory):
+@pytest.fixture(scope="module", params=[True, False], ids=["bounded", "unbounded"])
+def small_run(tmp_path_factory, request):
     run_dir = tmp_path_factory.mktemp("similarity") / "run"
     config = sm.make_config("default", task="u-maze", env_steps=3000, num_envs=4, hidden=(16, 16), batch_size=8,
-                            warmup_steps=1000, eval_every=1000, eval_episodes=2)
+                            warmup_steps=1000, eval_every=1000, eval_episodes=2, repr_norm=request.param)
     training.train(config, run_dir)
     return config, run_dir
 
@@ -102,10 +102,12 @@ def test_the_logged_map_is_the_critic_evaluated_by_hand_at_every_free_cell(small
         action = sm.greedy_action(state.policy_params, centre, goal[None])
         sa_repr = sm.mlp(state.critic_params["sa_encoder"], jnp.concatenate([centre, action], axis=-1))[0]
         g_repr = sm.mlp(state.critic_params["g_encoder"], goal[None])[0]
-        by_hand = float(sa_repr @ g_repr)
+        by_cosine = float(sa_repr @ g_repr / (jnp.linalg.norm(sa_repr) * jnp.linalg.norm(g_repr)))
+        # The bounded critic's logit is the cosine over its learned temperature exp(s); the paper's is φ·ψ.
+        by_hand = (by_cosine / float(jnp.exp(state.critic_params["log_temperature"])) if config.repr_norm
+                   else float(sa_repr @ g_repr))
         assert value[row, col] == pytest.approx(by_hand, rel=1e-3, abs=1e-6)
-        assert cosine[row, col] == pytest.approx(by_hand / float(jnp.linalg.norm(sa_repr) * jnp.linalg.norm(g_repr)),
-                                                 rel=1e-3, abs=1e-6)
+        assert cosine[row, col] == pytest.approx(by_cosine, rel=1e-3, abs=1e-6)
     # The summaries in metrics.jsonl are those of the map and the cells visited by then.
     visited = np.zeros(walls.shape, bool)
     visited[tuple(np.array(rows[-1]["visited"]).T)] = True
