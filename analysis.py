@@ -43,8 +43,8 @@ def variant_name(settings: dict[str, str]) -> str:
 def ablation_variants(base, varied: dict[str, list[str]]) -> dict[str, object]:
     """The configs to compare: every combination of the values of each varied axis, the base config's value
     first. A variant leaves at the paper's value what its learner cannot use (``config.not_applicable``: the
-    default's bounded critic under the monolithic critic or a baseline). ``base`` is a ``sgcrl_mini.Config``;
-    returns ``{variant name: Config}``."""
+    default's bounded critic under the monolithic critic or a baseline, its actor on s* under multi-goal
+    exploration). ``base`` is a ``sgcrl_mini.Config``; returns ``{variant name: Config}``."""
     for axis, values in varied.items():
         if axis not in AXES:
             raise ValueError(f"unknown ablation axis {axis!r}; allowed: {', '.join(AXES)}")
