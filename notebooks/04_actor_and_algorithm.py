@@ -24,7 +24,7 @@
 import os
 
 CI = os.environ.get("SGCRL_NOTEBOOK_BUDGET") == "ci"
-STEPS = 16_000 if CI else 300_000
+STEPS = 16_000 if CI else 100_000  # both before any first success (the default's earliest over 20 seeds: 142,600)
 
 # %%
 import json
