@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 import tasks
-from config import CHOICES, not_applicable, paper_value
+from config import CHOICES, applicable
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -42,7 +42,7 @@ def variant_name(settings: dict[str, str]) -> str:
 
 def ablation_variants(base, varied: dict[str, list[str]]) -> dict[str, object]:
     """The configs to compare: every combination of the values of each varied axis, the base config's value
-    first. A variant leaves at the paper's value what its learner cannot use (``config.not_applicable``: the
+    first. A variant leaves at the paper's value what its learner cannot use (``config.applicable``: the
     default's bounded critic under the monolithic critic or a baseline, its actor on s* under multi-goal
     exploration). ``base`` is a ``sgcrl_mini.Config``; returns ``{variant name: Config}``."""
     for axis, values in varied.items():
@@ -58,9 +58,8 @@ def ablation_variants(base, varied: dict[str, list[str]]) -> dict[str, object]:
     variants = {}
     for combination in itertools.product(*axes.values()):
         settings = dict(zip(axes, combination))
-        learner = {name: settings.get(name, getattr(base, name)) for name in ("algo", "critic", "explore")}
-        paper = {name: paper_value(name) for name in not_applicable(**learner) - set(settings)}
-        variants[variant_name(settings)] = dataclasses.replace(base, **{**paper, **settings})
+        variants[variant_name(settings)] = type(base)(**applicable({**dataclasses.asdict(base), **settings},
+                                                                     named=settings))
     return variants
 
 

@@ -541,8 +541,9 @@ def ablate(
     console.print(f"[bold]sgcrl-mini ablate[/] {len(variants)} variants x {len(seed_list)} seeds: {len(jobs_)} "
                   f"group(s) to train on {min(workers, max(len(jobs_), 1))} {backend} worker(s), {done} run(s) "
                   f"finished already -> {out}")
+    base_values = base.to_json()
     for variant, config in variants.items():  # what a variant's learner made it leave at the paper's value
-        others = {k: v for k, v in config.to_json().items() if k not in varied and v != base.to_json()[k]}
+        others = {k: v for k, v in config.to_json().items() if k not in varied and v != base_values[k]}
         if others:
             console.print(f"{variant} also sets " + ", ".join(f"{k}={v}" for k, v in others.items()))
     display = Display(base.env_steps, [f"{v} {s}" for v in variants for s in seed_list])

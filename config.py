@@ -205,17 +205,19 @@ PRESETS: dict[str, dict[str, Any]] = {
 def not_applicable(algo: str = "sgcrl", critic: str = "inner", explore: str = "single") -> set[str]:
     """The fields whose preset value a run with this learner, critic and exploration leaves at the paper's: a
     baseline has none of SGCRL's critic options, the monolithic critic no φ and ψ to normalise or compare, and
-    an actor commanded with sampled goals must learn them (actor goals 'mixed'). ``make_config`` and the
-    ablation variants apply it where the setting was not asked for by name."""
+    an actor commanded with sampled goals must learn them (actor goals 'mixed'). ``applicable`` applies it."""
     if algo != "sgcrl":
         return {*SGCRL_OPTIONS_OFF, "critic", "actor_goals"}
     return ({"repr_norm", "energy"} if critic == "monolithic" else set()) | \
         ({"actor_goals"} if explore == "multi" else set())
 
 
-def paper_value(name: str) -> Any:
-    """A field's value in the paper's configuration (``Config``'s default)."""
-    return Config.__dataclass_fields__[name].default
+def applicable(values: dict[str, Any], named) -> dict[str, Any]:
+    """``values`` with each field the run's learner cannot use (``not_applicable``) back at the paper's value
+    (``Config``'s default), unless it is in ``named``: what was asked for is kept, and ``Config`` checks it."""
+    learner = {k: values[k] for k in ("algo", "critic", "explore") if k in values}
+    return {**values, **{name: Config.__dataclass_fields__[name].default
+                         for name in not_applicable(**learner) - set(named)}}
 
 
 def make_config(preset: str = "default", **overrides: Any) -> Config:
@@ -223,7 +225,4 @@ def make_config(preset: str = "default", **overrides: Any) -> Config:
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; allowed: {', '.join(PRESETS)}")
     given = {k: v for k, v in overrides.items() if v is not None}
-    values = {**PRESETS[preset], **given}
-    for name in not_applicable(**{k: values[k] for k in ("algo", "critic", "explore") if k in values}) - set(given):
-        values.pop(name, None)
-    return Config(**values)
+    return Config(**applicable({**PRESETS[preset], **given}, named=given))
