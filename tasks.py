@@ -61,6 +61,11 @@ IMPOSSIBLE = (
     ".#.#.#.##",
     ".#...#.#.",
 )
+# Not from the paper: the spiral's inner 7x7 (its rows and columns 2-8), the same corridor without its outer two
+# turns, so that the goal is 20 cells from the start instead of 54. s* sits where the spiral's does, at the corner
+# of the corridor's last cell, and the start at the same corner of the centre cell. Used by the learning test that
+# single-goal collection must pass and collection on sampled goals must fail (BENCHMARKS.md).
+SPIRAL7X7 = tuple(row[2:9] for row in SPIRAL11X11[2:9])
 # Not from the paper: a small U-shaped corridor whose goal sits behind a wall, so that the greedy straight
 # line fails and a policy must learn to go around. Used by the learning test and the notebooks.
 U5X5 = (
@@ -156,6 +161,9 @@ TASKS: dict[str, MazeTask | SawyerTask] = {
         MazeTask("impossible-control", IMPOSSIBLE, start=(0.0, 0.0), goal=(6.5, 8.5), episode_length=100,
                  description="Control for impossible: the same maze, its goal in the reachable dead end (6, 8), "
                              "34 cells away, next to the walled-off cell."),
+        MazeTask("small-spiral", SPIRAL7X7, start=(3.0, 3.0), goal=(6.0, 6.0), episode_length=50,
+                 description="The spiral's inner 7x7 (not in the paper): the goal 20 cells away along the "
+                             "same corridor."),
         MazeTask("u-maze", U5X5, start=(4.5, 4.5), goal=(2.5, 3.5), episode_length=50,
                  description="Small spiral-like corridor (not in the paper): the goal is 15 cells away behind "
                              "a wall."),
