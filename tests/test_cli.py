@@ -79,7 +79,7 @@ def test_tasks_table_shows_the_spiral_and_its_single_goal():
 
 
 @pytest.mark.parametrize("args,message", [
-    (["train", "spiralx"], "unknown task 'spiralx'; allowed: spiral, impossible, impossible-control, u-maze, open"),
+    (["train", "spiralx"], "unknown task 'spiralx'; allowed: spiral, impossible, impossible-control, small-spiral, u-maze, open"),
     (["train", "spiral", "--explore", "both"], "explore must be one of single, multi; got 'both'"),
     (["train", "spiral", "--preset", "fast"], "unknown preset 'fast'; allowed: paper, default"),
     (["train", "spiral", "--critic", "mlp"], "critic must be one of inner, monolithic"),
