@@ -172,8 +172,7 @@ def run_jobs(jobs: list[Job], workers: int, backend: str = "local",
                     future.result()  # a worker's error is raised here
                 if stopping():
                     stop_event.set()  # a SIGINT to this process alone (kill -INT, a job scheduler) stops them too
-                    for future in pending:
-                        future.cancel()
+                    pending = {future for future in pending if not future.cancel()}  # the running ones are left
                 watch()
         except KeyboardInterrupt:  # the second Ctrl-C: abort at once, without waiting for any round to end
             for child in multiprocessing.active_children():

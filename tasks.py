@@ -63,8 +63,9 @@ IMPOSSIBLE = (
 )
 # Not from the paper: the spiral's inner 7x7 (its rows and columns 2-8), the same corridor without its outer two
 # turns, so that the goal is 20 cells from the start instead of 54. s* sits where the spiral's does, at the corner
-# of the corridor's last cell, and the start at the same corner of the centre cell. Used by the learning test that
-# single-goal collection must pass and collection on sampled goals must fail (BENCHMARKS.md).
+# of the corridor's last cell, and the start at the same corner of the centre cell: a spiral that trains in minutes.
+# Tried as the maze of a learning test that collection on sampled goals would fail; by 1M env steps it does not
+# separate the two (BENCHMARKS.md, "the learning test this would allow").
 SPIRAL7X7 = tuple(row[2:9] for row in SPIRAL11X11[2:9])
 # Not from the paper: a small U-shaped corridor whose goal sits behind a wall, so that the greedy straight
 # line fails and a policy must learn to go around. Used by the learning test and the notebooks.

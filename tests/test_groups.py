@@ -190,6 +190,25 @@ def test_ctrl_c_stops_every_worker_with_a_checkpoint_and_resume_finishes(tmp_pat
     assert_same_seeds(out, reference, range(4))
 
 
+def test_ctrl_c_with_groups_still_queued_drops_them_and_says_how_to_resume(tmp_path):
+    # Four groups on one worker: at the Ctrl-C three wait in the queue. They are dropped, not reported as an error.
+    out = tmp_path / "queued"
+    process = cli("--seeds", "0-3", "--group-size", "1", "--jobs", "1", "--out", str(out), *TINY, wait=False)
+    deadline = time.time() + 600
+    while not (out / "seed0" / "checkpoint.json").exists():
+        assert process.poll() is None, process.communicate()
+        assert time.time() < deadline
+        time.sleep(0.02)
+    os.killpg(process.pid, signal.SIGINT)
+    stdout, stderr = process.communicate(timeout=300)
+    assert process.returncode == 130, stderr
+    assert "--resume" in stdout and "Traceback" not in stderr
+    assert not (out / "seed3" / "checkpoint.json").exists()  # never started
+    result = cli("--out", str(out), "--resume", "--jobs", "2")
+    assert result.returncode == 0, result.stderr
+    assert all(json.loads((out / f"seed{s}" / "summary.json").read_text())["finished"] for s in range(4))
+
+
 def test_a_second_sigint_to_the_parent_aborts_at_once_and_leaves_no_worker(tmp_path):
     out = tmp_path / "aborted"
     process = cli("--seeds", "0-3", "--group-size", "2", "--jobs", "2", "--out", str(out),
