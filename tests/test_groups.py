@@ -191,9 +191,12 @@ def test_ctrl_c_stops_every_worker_with_a_checkpoint_and_resume_finishes(tmp_pat
 
 
 def test_ctrl_c_with_groups_still_queued_drops_them_and_says_how_to_resume(tmp_path):
-    # Four groups on one worker: at the Ctrl-C three wait in the queue. They are dropped, not reported as an error.
+    # Four groups on one worker, with a budget none reaches: at the Ctrl-C seed 0 trains and the others wait.
+    # Those still waiting are dropped (those the pool has already handed on start and stop at their first round),
+    # and the dropped ones are not reported as an error.
     out = tmp_path / "queued"
-    process = cli("--seeds", "0-3", "--group-size", "1", "--jobs", "1", "--out", str(out), *TINY, wait=False)
+    process = cli("--seeds", "0-3", "--group-size", "1", "--jobs", "1", "--out", str(out),
+                  *TINY[:1], "600000", *TINY[2:], wait=False)
     deadline = time.time() + 600
     while not (out / "seed0" / "checkpoint.json").exists():
         assert process.poll() is None, process.communicate()
@@ -203,10 +206,7 @@ def test_ctrl_c_with_groups_still_queued_drops_them_and_says_how_to_resume(tmp_p
     stdout, stderr = process.communicate(timeout=300)
     assert process.returncode == 130, stderr
     assert "--resume" in stdout and "Traceback" not in stderr
-    assert not (out / "seed3" / "checkpoint.json").exists()  # never started
-    result = cli("--out", str(out), "--resume", "--jobs", "2")
-    assert result.returncode == 0, result.stderr
-    assert all(json.loads((out / f"seed{s}" / "summary.json").read_text())["finished"] for s in range(4))
+    assert json.loads((out / "seed0" / "summary.json").read_text())["finished"] is False
 
 
 def test_a_second_sigint_to_the_parent_aborts_at_once_and_leaves_no_worker(tmp_path):
