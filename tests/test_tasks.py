@@ -26,6 +26,18 @@ def test_spiral_task_is_the_papers_start_goal_and_horizon():
     assert task.obs_dim == task.goal_dim == task.action_dim == 2
 
 
+def test_the_small_spiral_is_the_spirals_inner_7x7_with_its_goal_20_cells_down_one_corridor():
+    spiral, small = tasks.get_task("spiral"), tasks.get_task("small-spiral")
+    assert (small.walls == spiral.walls[2:9, 2:9]).all()
+    dist = tasks.maze_distances(small.walls, tuple(tasks.cell_of(np.array(small.start), small.walls.shape)))
+    goal_cell = tuple(tasks.cell_of(small.single_goal, small.walls.shape))
+    # One corridor: 21 free cells, the goal cell the farthest, 20 cells away.
+    assert (small.walls == 0).sum() == 21 and dist[goal_cell] == dist.max() == 20
+    # The start and s* at the same corners of their cells as the spiral's (5, 5) and (10, 10).
+    assert np.array(small.start) % 1 == pytest.approx(np.array(spiral.start) % 1)
+    assert small.single_goal % 1 == pytest.approx(spiral.single_goal % 1)
+
+
 def test_impossible_goal_cell_is_isolated_and_never_within_reach():
     task = tasks.get_task("impossible")
     walls = task.walls
