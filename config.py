@@ -58,8 +58,9 @@ class Config:
     target_entropy: float = _param(0.0, "Entropy that '--entropy adaptive' steers the policy to: 0 as the paper's "
                                         "text says; -2 (= -dim(A) on the maze, SAC's usual target) lets its std "
                                         "shrink once the noise has found s*: with --repr-norm --actor-goals single "
-                                        "(the default preset's) -2 solved 16 of 20 spiral seeds by 4M env steps, "
-                                        "-1 13, 0 5; with the paper's critic fewer seeds explore (BENCHMARKS.md).")
+                                        "(the default preset's) and 64-64 networks -2 solved 16 of 20 spiral seeds "
+                                        "by 4M env steps, -1 13, 0 5; with the paper's critic fewer seeds explore "
+                                        "(BENCHMARKS.md).")
     batch_size: int = _param(256, "Minibatch size B: rows of the B×B logits matrix.")
     batches: str = _param("iid", "Rows of a batch: 'iid' = each its own episode and time; 'episodes' = each "
                                  "fused call walks B episodes through consecutive times, as the release does.")
@@ -188,17 +189,19 @@ class Config:
 
 # `paper` is tab:hyperparameters exactly: one update of batch 256 per environment step. `default` is a
 # miniature of it for a CPU, and BENCHMARKS.md records the measurements behind each value. Its engineering knobs
-# (16 envs, 0.25 updates per env step, batch 32, 64-64 networks) make the same algorithm about 100x cheaper
-# (section 3). At that scale the paper's critic and actor parked most seeds (3 of seeds 0-9 solved by 8M env
-# steps); three options that published work backs then met the rule fixed for a new default (>= 8 of seeds 0-9
-# and >= 7 of seeds 100-109 solved at its budget), 8 and 8 by 4M env steps (section 9): the release's bounded
-# critic (its repr_norm and repr_norm_temp switches), the actor trained on s* alone (the analysis of Bastankhah
-# et al. 2026) and SAC's entropy target -dim(A) = -2 (Haarnoja et al. 2018) for the adaptive α.
+# (16 envs, 0.25 updates per env step, batch 32: 32x fewer sampled transitions per env step) make the same
+# algorithm about 20x cheaper (section 1). At that scale, with 64-64 networks, the paper's critic and actor
+# parked most seeds (3 of seeds 0-9 solved by 8M env steps); three options that published work backs then met
+# the rule fixed for a new default (>= 8 of seeds 0-9 and >= 7 of seeds 100-109 solved at its budget), 8 and 8
+# by 4M env steps (section 9): the release's bounded critic (its repr_norm and repr_norm_temp switches), the
+# actor trained on s* alone (the analysis of Bastankhah et al. 2026) and SAC's entropy target -dim(A) = -2
+# (Haarnoja et al. 2018) for the adaptive α. With those, the paper's 256-256 networks met the same rule by 2M
+# env steps (8 of seeds 0-9 by 0.61M, 7 of 100-109 by 0.85M; section 9, the ladder), in a sixth of the env steps.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
-    "default": {"num_envs": 16, "updates_per_env_step": 0.25, "hidden": (64, 64), "batch_size": 32,
+    "default": {"num_envs": 16, "updates_per_env_step": 0.25, "batch_size": 32,
                 "entropy": "adaptive", "target_entropy": -2.0, "repr_norm": True, "actor_goals": "single",
-                "env_steps": 4_000_000},
+                "env_steps": 2_000_000},
 }
 
 

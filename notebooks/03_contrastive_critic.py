@@ -38,7 +38,7 @@ import sgcrl_mini as sm
 import tasks
 
 spiral = tasks.get_task("spiral")
-config = sm.make_config("default", batch_size=64, repr_norm=False)  # the paper's critic (below)
+config = sm.make_config("default", batch_size=64, repr_norm=False, hidden=(64, 64))  # the paper's critic (below), 64-64
 B = config.batch_size
 
 

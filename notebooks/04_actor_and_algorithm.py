@@ -24,7 +24,7 @@
 import os
 
 CI = os.environ.get("SGCRL_NOTEBOOK_BUDGET") == "ci"
-STEPS = 16_000 if CI else 100_000  # both before any first success (the default's earliest over 20 seeds: 142,600)
+STEPS = 16_000 if CI else 100_000  # both before any first success (64-64's earliest over 20 seeds: 142,600)
 
 # %%
 import json
@@ -61,8 +61,9 @@ assert not np.isin(np.asarray(batch.commanded_goal), np.asarray(goals)).any()  #
 # %% [markdown]
 # The default preset asks every row for its episode's commanded goal instead, $s^*$ on a single-goal run
 # (`actor_goals="single"`): the actor then maximises the similarity to $s^*$ alone, the reading of Bastankhah
-# et al. (2026). At the default's scale this, with the bounded critic and a lower entropy target, solved 16 of 20
-# spiral seeds by 4M env steps where the mixed goals solved 3 of 10 by 8M (README, "Status of the spiral").
+# et al. (2026). At the default's scale, with 64-64 networks, this, the bounded critic and a lower entropy
+# target solved 16 of 20 spiral seeds by 4M env steps where the mixed goals solved 3 of 10 by 8M (README,
+# "Status of the spiral").
 
 # %%
 states, distinct_goals, rows = sm.actor_goals(batch, sm.make_config("default"))
@@ -81,7 +82,8 @@ assert np.array_equal(distinct_goals[rows], batch.commanded_goal) and len(states
 # %%
 spiral = tasks.get_task("spiral")
 run_dir = Path(tempfile.mkdtemp()) / "spiral"
-config = sm.make_config("default", task="spiral", env_steps=STEPS, eval_every=max(STEPS // 20, 1000))
+config = sm.make_config("default", task="spiral", env_steps=STEPS, eval_every=max(STEPS // 20, 1000),
+                        hidden=(64, 64))  # the default until 2026-12-22: slower to explore, so the parking shows
 summary = training.train(config, run_dir)
 print(json.dumps({k: summary[k] for k in ("env_steps", "updates", "wall_s", "first_success_episode",
                                           "best_eval_success", "cells_visited", "closest_goal_distance_cells")}))
@@ -109,7 +111,8 @@ display(Image(filename=run_dir / "plot.png"))
 # Findings), so the greedy action points down-right, into that corner. A run of this notebook's size shows
 # only that fixed point: most evaluations end there, and none succeeds. Later most seeds let go of the corner,
 # and then their episodes run along the whole corridor within a hundred thousand env steps (README, "Status of
-# the spiral": with the default preset, 8 of 10 seeds solved the spiral by 4M env steps, in a median of 1.3M).
+# the spiral": with these 64-64 networks and the default's options, 8 of 10 seeds solved the spiral by 4M env
+# steps, in a median of 1.3M; with the default's 256-256, 8 of seeds 0-9 by 0.4M).
 # The next section shows a seed that did.
 
 # %%
@@ -122,8 +125,8 @@ assert summary["best_eval_success"] == 0 and ends.count(51) > 0.8 * len(ends)
 # %% [markdown]
 # ## A seed in which exploration emerges
 #
-# `results/spiral_emergence_default_seed2.json` is the record of one long run (seed 2 of the default's
-# `sgcrl-mini train spiral --seeds 0-9`, 1,977 s for the ten seeds on two cores; the record is written by
+# `results/spiral_emergence_default_seed2.json` is the record of one long run (seed 2 of the 64-64 default's
+# `sgcrl-mini train spiral --seeds 0-9 --hidden 64,64 --steps 4000000`, 1,977 s for the ten seeds on two cores; the record is written by
 # `python benchmarks/results_files.py emergence runs/default/seed2 results/spiral_emergence_default_seed2.json
 # 1000000,1100800,1190400,4000000`): its evaluations, the closest approach of its training episodes to $s^*$,
 # and the greedy evaluation trajectory at four points. For 1M env steps its greedy episodes end 45 or more

@@ -34,7 +34,7 @@ import training
 import tasks
 
 base = sm.make_config("default", task=TASK, env_steps=STEPS, eval_every=max(STEPS // 10, 800),
-                      warmup_steps=min(10_000, STEPS // 4))
+                      warmup_steps=min(10_000, STEPS // 4), hidden=(64, 64))  # a quarter of the default's width: quick
 variants = analysis.ablation_variants(base, {"explore": ["multi"]})
 root = Path(tempfile.mkdtemp())
 runs = {}
@@ -81,7 +81,7 @@ assert single["cells_visited"] == free_cells if TASK == "open" else single["cell
 
 # %%
 spiral = tasks.get_task("spiral")
-config = sm.make_config("default", batch_size=64, repr_norm=False)  # the paper's ψ; the default's has unit length
+config = sm.make_config("default", batch_size=64, repr_norm=False, hidden=(64, 64))  # the paper's ψ; the default's has unit length
 rng = np.random.default_rng(0)
 envs = spiral.make_envs(64, seed=0)
 episodes = sm.collect_episodes(envs, lambda s, g, t: rng.uniform(-1, 1, (64, 2)), multi_goal=False)

@@ -13,10 +13,10 @@
 # results (no training here). Every run of `sgcrl-mini train` on a maze logs, at every evaluation, the **goal
 # similarity map**: for each free cell $c$, $f(c, \pi(c, s^*), s^*)$ with the greedy action commanded with $s^*$
 # (`similarity.jsonl`; `sgcrl-mini plot RUN` draws it). The record read here holds two seeds of one real
-# ten-seed run of the default preset as it was before 2026-12-21, with the paper's unbounded critic,
+# ten-seed run of the default preset as it was before 2026-12-21, with the paper's unbounded critic and 64-64 networks,
 #
 # ```
-# sgcrl-mini train spiral --seeds 0-9 --steps 4000000 --no-repr-norm --actor-goals mixed --target-entropy 0 --out runs/default-4m
+# sgcrl-mini train spiral --seeds 0-9 --steps 4000000 --hidden 64,64 --no-repr-norm --actor-goals mixed --target-entropy 0 --out runs/default-4m
 # python benchmarks/results_files.py similarity results/why-it-explores.json 10 runs/default-4m/seed5 runs/default-4m/seed6
 # ```
 #

@@ -523,8 +523,8 @@ def test_the_default_preset_is_the_one_the_readme_documents_and_benchmarks_measu
 
     readme = (Path(__file__).parents[1] / "README.md").read_text()
     row = next(line for line in readme.splitlines() if line.startswith("| `default` |"))
-    default = sm.PRESETS["default"]
-    words = {"hidden": f"{'-'.join(map(str, default['hidden']))} networks",
+    default, config = sm.PRESETS["default"], sm.make_config("default")
+    words = {"hidden": f"{'-'.join(map(str, config.hidden))} networks",  # named even where it is the paper's
              "batch_size": f"batch {default['batch_size']}",
              "num_envs": f"{default['num_envs']} envs",
              "updates_per_env_step": f"{default['updates_per_env_step']:g} updates per env step",
@@ -536,5 +536,5 @@ def test_the_default_preset_is_the_one_the_readme_documents_and_benchmarks_measu
              "repr_norm": "bounded critic (`--repr-norm`)" if default.get("repr_norm") else "unbounded critic",
              "actor_goals": f"actor goals `{default.get('actor_goals')}`"}
     assert set(default) <= set(words), set(default) - set(words)
-    for name in default:
+    for name in {*default, "hidden"}:
         assert words[name] in row, (name, words[name])
