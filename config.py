@@ -190,13 +190,14 @@ class Config:
 # `paper` is tab:hyperparameters exactly: one update of batch 256 per environment step. `default` is a
 # miniature of it for a CPU, and BENCHMARKS.md records the measurements behind each value. Its engineering knobs
 # (16 envs, 0.25 updates per env step, batch 32: 32x fewer sampled transitions per env step) make the same
-# algorithm about 20x cheaper (section 1). At that scale, with 64-64 networks, the paper's critic and actor
+# algorithm 20-35x cheaper per env step (section 1's ≈ 7-10 ms of one core
+# against ≈ 300 µs, section 9). At that scale, with 64-64 networks, the paper's critic and actor
 # parked most seeds (3 of seeds 0-9 solved by 8M env steps); three options that published work backs then met
 # the rule fixed for a new default (>= 8 of seeds 0-9 and >= 7 of seeds 100-109 solved at its budget), 8 and 8
 # by 4M env steps (section 9): the release's bounded critic (its repr_norm and repr_norm_temp switches), the
 # actor trained on s* alone (the analysis of Bastankhah et al. 2026) and SAC's entropy target -dim(A) = -2
 # (Haarnoja et al. 2018) for the adaptive α. With those, the paper's 256-256 networks met the same rule by 2M
-# env steps (8 of seeds 0-9 by 0.61M, 7 of 100-109 by 0.85M; section 9, the ladder), in a sixth of the env steps.
+# env steps (8 of seeds 0-9 by 0.61M, 7 of 100-109 by 0.79M; section 9, the ladder), four to six times sooner.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "default": {"num_envs": 16, "updates_per_env_step": 0.25, "batch_size": 32,

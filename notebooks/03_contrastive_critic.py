@@ -217,7 +217,7 @@ assert not start_visited[10, 10]
 
 # %% [markdown]
 # ## Exercises
-# 1. Remove the regulariser (`sm.make_config("default", batch_size=64, logsumexp_coef=0.0)`): what happens to
+# 1. Remove the regulariser (`dataclasses.replace(config, logsumexp_coef=0.0)`): what happens to
 #    the mean logsumexp (`metrics["logsumexp"]`) during training, and to the stripes?
 # 2. Train the `monolithic` critic (`critic="monolithic"`) on the same data. How many forward rows does one
 #    loss evaluation need for $B = 64$, and why?

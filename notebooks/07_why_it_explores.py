@@ -202,7 +202,8 @@ assert share > 0.8 and after_solved < 0.3
 # env steps later, the greedy policy stopped obeying the straight line (the last two fractions). In this
 # picture a bounded critic, one whose values over unseen cells cannot run away, is the experiment to try next.
 # It was tried: the default preset now bounds the critic (`repr_norm`) and, with the actor trained on $s^*$ and
-# a lower entropy target, solves 16 of 20 spiral seeds by 4M env steps (README, "Status of the spiral").
+# a lower entropy target, solved 16 of 20 spiral seeds by 4M env steps with 64-64 networks, and 15 of 20 by 2M
+# with the paper's 256-256, its width since 2026-12-22 (README, "Status of the spiral").
 #
 # *Further exercises.* (1) Does a seed's `similarity/unvisited_max` in `metrics.jsonl` predict, early on, whether
 # it will park? Compare the ten seeds of a `--seeds 0-9` run. (2) Train with the default, whose `--repr-norm` bounds the
