@@ -126,7 +126,8 @@ assert summary["best_eval_success"] == 0 and ends.count(51) > 0.8 * len(ends)
 # ## A seed in which exploration emerges
 #
 # `results/spiral_emergence_default_seed2.json` is the record of one long run (seed 2 of the 64-64 default's
-# `sgcrl-mini train spiral --seeds 0-9 --hidden 64,64 --steps 4000000`, 1,977 s for the ten seeds on two cores; the record is written by
+# `sgcrl-mini train spiral --seeds 0-9 --hidden 64,64 --steps 4000000`, 1,977 s for the ten seeds on two cores;
+# the record is written by
 # `python benchmarks/results_files.py emergence runs/default/seed2 results/spiral_emergence_default_seed2.json
 # 1000000,1100800,1190400,4000000`): its evaluations, the closest approach of its training episodes to $s^*$,
 # and the greedy evaluation trajectory at four points. For 1M env steps its greedy episodes end 45 or more

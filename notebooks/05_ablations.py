@@ -81,7 +81,8 @@ assert single["cells_visited"] == free_cells if TASK == "open" else single["cell
 
 # %%
 spiral = tasks.get_task("spiral")
-config = sm.make_config("default", batch_size=64, repr_norm=False, hidden=(64, 64))  # the paper's ψ; the default's has unit length
+# the paper's ψ (the default's has unit length), at 64-64 to stay quick
+config = sm.make_config("default", batch_size=64, repr_norm=False, hidden=(64, 64))
 rng = np.random.default_rng(0)
 envs = spiral.make_envs(64, seed=0)
 episodes = sm.collect_episodes(envs, lambda s, g, t: rng.uniform(-1, 1, (64, 2)), multi_goal=False)
