@@ -106,9 +106,10 @@ def seed_status(run_dir: Path, budget: int) -> tuple:
 def jobs_for(groups: list[list[int]], config_of: Callable[[int], dict], dir_of: Callable[[int], Path]) -> list[Job]:
     """The jobs that bring every seed of ``groups`` to the end of its budget: seeds finished at it are left alone,
     started ones resume from their checkpoints, missing ones start afresh. A group whose seeds stand at
-    different places (a run killed while it wrote their checkpoints) is split by where they stand."""
+    different places (a seed whose new checkpoint was lost) is split by where they stand."""
     jobs = []
     for group in groups:
+        rundir.complete_checkpoints([dir_of(seed) for seed in group])  # a kill amid the group's checkpoint
         parts: dict[tuple, list[int]] = {}
         for seed in group:
             parts.setdefault(seed_status(dir_of(seed), config_of(seed)["env_steps"]), []).append(seed)

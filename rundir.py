@@ -71,18 +71,50 @@ def arrays_to_pytree(arrays: dict[str, np.ndarray], template: Any) -> Any:
     return jax.tree_util.tree_unflatten(treedef, restored)
 
 
-def save_checkpoint(run_dir: Path, tree: Any, meta: dict) -> None:
-    """One file, ``checkpoint.npz``: the arrays keyed by pytree path plus the metadata as a JSON string (no
-    pickle anywhere), written to a temporary name, synced and renamed, so the previous checkpoint stays until
-    the new one is complete. ``checkpoint.json`` is a readable copy of the metadata."""
-    run_dir = Path(run_dir)
-    tmp = run_dir / "checkpoint.npz.tmp"
-    with open(tmp, "wb") as f:
-        np.savez(f, __meta__=np.array(json.dumps(meta)), **pytree_to_arrays(tree))
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, run_dir / "checkpoint.npz")
-    write_json_atomic(run_dir / "checkpoint.json", meta)
+def save_checkpoints(run_dirs: list[Path], trees: list[Any], metas: list[dict]) -> None:
+    """One file per seed, ``checkpoint.npz``: the arrays keyed by pytree path plus the metadata as a JSON string
+    (no pickle anywhere); ``checkpoint.json`` is a readable copy of the metadata. A group's checkpoints are
+    replaced all or none, in two phases: every seed's new file is written in full and synced under a temporary
+    name first, and only then do they replace the previous ones. A run killed in the first phase keeps every
+    previous checkpoint; one killed between the renames leaves complete new files, which
+    :func:`complete_checkpoints` puts in place on resume."""
+    for run_dir, tree, meta in zip(run_dirs, trees, metas):
+        with open(Path(run_dir) / "checkpoint.npz.tmp", "wb") as f:
+            np.savez(f, __meta__=np.array(json.dumps(meta)), **pytree_to_arrays(tree))
+            f.flush()
+            os.fsync(f.fileno())
+    for run_dir, meta in zip(run_dirs, metas):
+        os.replace(Path(run_dir) / "checkpoint.npz.tmp", Path(run_dir) / "checkpoint.npz")
+        write_json_atomic(Path(run_dir) / "checkpoint.json", meta)
+
+
+def checkpoint_meta(path: Path) -> dict | None:
+    """The metadata of the checkpoint file at ``path`` (its arrays left unread), None if it is missing or damaged."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return json.loads(str(data["__meta__"]))
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return None
+
+
+def complete_checkpoints(run_dirs: list[Path]) -> None:
+    """Finish the second phase of :func:`save_checkpoints` where a kill cut it short: a seed whose checkpoint
+    stands behind the group's newest, with that newest step waiting complete under the temporary name, gets it
+    (a rename only happens once every seed's new file is complete). ``checkpoint.json`` is brought back in line
+    with ``checkpoint.npz`` wherever a kill fell between the two."""
+    def env_steps(meta: dict | None) -> int | None:
+        return None if meta is None else meta["counters"]["env_steps"]
+
+    steps = [env_steps(checkpoint_meta(Path(d) / "checkpoint.npz")) for d in run_dirs]
+    newest = max((s for s in steps if s is not None), default=None)
+    for run_dir, standing in zip(map(Path, run_dirs), steps):
+        waiting = run_dir / "checkpoint.npz.tmp"
+        if standing != newest and waiting.exists() and env_steps(checkpoint_meta(waiting)) == newest:
+            os.replace(waiting, run_dir / "checkpoint.npz")
+        meta = checkpoint_meta(run_dir / "checkpoint.npz")
+        readable = run_dir / "checkpoint.json"
+        if meta is not None and (not readable.exists() or read_json(readable) != meta):
+            write_json_atomic(readable, meta)
 
 
 def read_checkpoint(run_dir: Path) -> tuple[dict[str, np.ndarray], dict]:
@@ -101,7 +133,7 @@ def read_checkpoint(run_dir: Path) -> tuple[dict[str, np.ndarray], dict]:
 
 
 def load_checkpoint(run_dir: Path, template: Any) -> tuple[Any, dict]:
-    """The pytree saved by ``save_checkpoint`` (shaped like ``template``) and its metadata."""
+    """The pytree saved by ``save_checkpoints`` (shaped like ``template``) and its metadata."""
     arrays, meta = read_checkpoint(run_dir)
     return arrays_to_pytree(arrays, template), meta
 

@@ -446,14 +446,15 @@ class SeedRun:
             **self.last_similarity,
         }
 
-    def checkpoint(self, arrays: dict, timings: dict, wall_s: float) -> None:
+    def checkpoint(self, arrays: dict, timings: dict, wall_s: float) -> tuple[dict, dict]:
+        """The seed's checkpoint as ``rundir.save_checkpoints`` writes it: its arrays and its metadata."""
         self.logs.sync()
         self.counters.wall_s, self.counters.timings = wall_s, dict(timings)
         buffer = stored_episodes(arrays["buffer"])
         meta = {"config": self.config.to_json(), "counters": dataclasses.asdict(self.counters),
                 "rng_states": {name: rng.bit_generator.state for name, rng in self.rngs.items()},
                 "stored_episodes": int(buffer.size)}
-        rundir.save_checkpoint(self.run_dir, {**arrays, "buffer": buffer, "visited": self.visited}, meta)
+        return {**arrays, "buffer": buffer, "visited": self.visited}, meta
 
     def progress(self, wall_s: float) -> Progress:
         counters, exploration = self.counters, self.exploration()
@@ -524,6 +525,8 @@ def train_group(configs: list[Config], run_dirs: list[Path | str],
     ``should_stop()`` turns true the loop checkpoints at the end of the round and returns with
     ``summary["finished"] = False``."""
     config = group_config(configs)
+    if resume:
+        rundir.complete_checkpoints(run_dirs)
     runs = [SeedRun(c, d, resume) for c, d in zip(configs, run_dirs)]
     try:
         return run_group(config, runs, on_progress, should_stop)
@@ -642,10 +645,12 @@ def run_group(config: Config, runs: list[SeedRun], on_progress, should_stop) -> 
         due = lead.env_steps >= lead.next_checkpoint
         if due or finished or stopping:
             tick = time.perf_counter()
-            for g, run in enumerate(runs):
+            for run in runs:
                 if due:
                     run.counters.next_checkpoint += config.checkpoint_every
-                run.checkpoint(learner.arrays(g), timings, time.perf_counter() - start)
+            trees, metas = zip(*(run.checkpoint(learner.arrays(g), timings, time.perf_counter() - start)
+                                 for g, run in enumerate(runs)))
+            rundir.save_checkpoints([run.run_dir for run in runs], trees, metas)
             clocked("log", tick)
 
         if on_progress is not None:

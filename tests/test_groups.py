@@ -138,10 +138,10 @@ def test_a_killed_group_resumes_to_the_rows_of_the_uninterrupted_one(tmp_path, r
         return [json.loads(p.read_text())["counters"]["env_steps"] if p.exists() else None for p in checkpoints]
 
     deadline = time.time() + 600
-    # Kill where both seeds of each group stand at the same step: a group split by the kill resumes its seeds
-    # apart, which rounds differently (README) and so cannot repeat the rows exactly.
+    # Kill at any moment once every seed has a checkpoint, amid a group's checkpoint writes too: a group's
+    # checkpoints are replaced all or none, so no kill splits it (a split group rounds differently, README).
     # One group may finish before the other: a seed at the end of its budget is finished, not interrupted.
-    while None in (now := standing()) or now[0] != now[1] or now[2] != now[3] or min(now) >= 6000:
+    while None in (now := standing()) or min(now) >= 6000:
         assert process.poll() is None, process.communicate()
         assert time.time() < deadline
         time.sleep(0.02)

@@ -134,7 +134,7 @@ def test_a_checkpoint_with_repr_norm_keeps_the_temperature(tmp_path):
     config = small_config(repr_norm=True)
     state = sm.init_train_state(KEY, config, 2, 2)
     state = state._replace(critic_params={**state.critic_params, "log_temperature": jnp.float32(0.25)})
-    rundir.save_checkpoint(tmp_path, {"train_state": state}, {})
+    rundir.save_checkpoints([tmp_path], [{"train_state": state}], [{}])
     template = sm.init_train_state(jax.random.key(1), config, 2, 2)
     restored, _ = rundir.load_checkpoint(tmp_path, {"train_state": template})
     assert float(restored["train_state"].critic_params["log_temperature"]) == 0.25

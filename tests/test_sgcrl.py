@@ -1,7 +1,9 @@
 """The algorithm's facts (SPEC §3-§5, §9): future goals, batches, networks, losses, the update."""
 
 import dataclasses
+import json
 import math
+import os
 
 import jax
 import jax.numpy as jnp
@@ -498,7 +500,7 @@ def test_config_round_trips_through_json():
 def test_checkpoint_round_trips_and_is_not_a_pickle(tmp_path):
     config = small_config()
     state = sm.init_train_state(KEY, config, 2, 2)
-    rundir.save_checkpoint(tmp_path, {"train_state": state}, {"env_steps": 7})
+    rundir.save_checkpoints([tmp_path], [{"train_state": state}], [{"env_steps": 7}])
     template = sm.init_train_state(jax.random.key(1), config, 2, 2)
     restored, meta = rundir.load_checkpoint(tmp_path, {"train_state": template})
     assert meta == {"env_steps": 7}
@@ -508,9 +510,52 @@ def test_checkpoint_round_trips_and_is_not_a_pickle(tmp_path):
         assert "['train_state'].critic_params['sa_encoder'][0]['w']" in data.files
 
 
+def test_a_kill_between_a_groups_renames_leaves_checkpoints_resume_completes(tmp_path, monkeypatch):
+    """Two seeds' checkpoints at step 1, then the second phase of step 2 cut short after the first rename (before
+    its checkpoint.json): on resume both stand at step 2, their readable copies with them."""
+    config = small_config()
+    state = sm.init_train_state(KEY, config, 2, 2)
+    dirs = [tmp_path / "seed0", tmp_path / "seed1"]
+    for d in dirs:
+        d.mkdir()
+    metas = lambda steps: [{"counters": {"env_steps": steps}, "seed": s} for s in range(2)]
+    rundir.save_checkpoints(dirs, [{"train_state": state}] * 2, metas(1))
+    renames = []
+
+    def killed_after_one(source, target):
+        if renames:
+            raise KeyboardInterrupt
+        renames.append(target)
+        os.rename(source, target)
+
+    monkeypatch.setattr(rundir.os, "replace", killed_after_one)
+    with pytest.raises(KeyboardInterrupt):
+        rundir.save_checkpoints(dirs, [{"train_state": state}] * 2, metas(2))
+    monkeypatch.undo()
+    standing = [rundir.checkpoint_meta(d / "checkpoint.npz")["counters"]["env_steps"] for d in dirs]
+    assert standing == [2, 1] and json.loads((dirs[0] / "checkpoint.json").read_text())["counters"]["env_steps"] == 1
+    rundir.complete_checkpoints(dirs)
+    for d, meta in zip(dirs, metas(2)):
+        assert rundir.read_checkpoint(d)[1] == meta and json.loads((d / "checkpoint.json").read_text()) == meta
+    assert not (dirs[1] / "checkpoint.npz.tmp").exists()
+
+
+def test_a_kill_in_the_first_phase_keeps_every_previous_checkpoint(tmp_path):
+    """A new file complete for one seed only is not put in place: the group stays at its previous step."""
+    tree = {"train_state": sm.init_train_state(KEY, small_config(), 2, 2)}
+    dirs = [tmp_path / "seed0", tmp_path / "seed1", tmp_path / "scratch"]
+    for d in dirs:
+        d.mkdir()
+    rundir.save_checkpoints(dirs[:2], [tree] * 2, [{"counters": {"env_steps": 1}}] * 2)
+    rundir.save_checkpoints(dirs[2:], [tree], [{"counters": {"env_steps": 2}}])
+    os.replace(dirs[2] / "checkpoint.npz", dirs[0] / "checkpoint.npz.tmp")  # seed 0's new file, never renamed
+    rundir.complete_checkpoints(dirs[:2])
+    assert [rundir.read_checkpoint(d)[1]["counters"]["env_steps"] for d in dirs[:2]] == [1, 1]
+
+
 def test_checkpoint_of_another_network_size_is_refused(tmp_path):
     state = sm.init_train_state(KEY, small_config(), 2, 2)
-    rundir.save_checkpoint(tmp_path, {"train_state": state}, {})
+    rundir.save_checkpoints([tmp_path], [{"train_state": state}], [{}])
     template = sm.init_train_state(KEY, small_config(hidden=(64, 64)), 2, 2)
     with pytest.raises(ValueError, match="has shape"):
         rundir.load_checkpoint(tmp_path, {"train_state": template})
