@@ -24,7 +24,8 @@ import rundir
 from config import Config
 
 # XLA's CPU backend spends more time coordinating threads than it saves on these small updates (BENCHMARKS.md,
-# "Many seeds at once"): each process computes on one thread, and more cores mean more processes.
+# "Many seeds at once"): each process asks for one compute thread, and more cores mean more processes. (With
+# jax 0.10.2 a lone process still puts some work on a second core: BENCHMARKS.md, the spiral's lone seeds.)
 SINGLE_THREADED_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 DEFAULT_GROUP_SIZE_CPU = 5
 
