@@ -71,6 +71,10 @@ def arrays_to_pytree(arrays: dict[str, np.ndarray], template: Any) -> Any:
     return jax.tree_util.tree_unflatten(treedef, restored)
 
 
+# What reading a missing, truncated or foreign checkpoint file raises.
+DAMAGED = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
+
+
 def save_checkpoints(run_dirs: list[Path], trees: list[Any], metas: list[dict]) -> None:
     """One file per seed, ``checkpoint.npz``: the arrays keyed by pytree path plus the metadata as a JSON string
     (no pickle anywhere); ``checkpoint.json`` is a readable copy of the metadata. A group's checkpoints are
@@ -93,7 +97,7 @@ def checkpoint_meta(path: Path) -> dict | None:
     try:
         with np.load(path, allow_pickle=False) as data:
             return json.loads(str(data["__meta__"]))
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+    except DAMAGED:
         return None
 
 
@@ -127,7 +131,7 @@ def read_checkpoint(run_dir: Path) -> tuple[dict[str, np.ndarray], dict]:
         with np.load(path, allow_pickle=False) as data:
             arrays = {name: data[name] for name in data.files}
         meta = json.loads(str(arrays.pop("__meta__")))
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as error:
+    except DAMAGED as error:
         raise ValueError(f"checkpoint {path} is damaged or not a checkpoint ({type(error).__name__})") from None
     return arrays, meta
 

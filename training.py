@@ -645,8 +645,8 @@ def run_group(config: Config, runs: list[SeedRun], on_progress, should_stop) -> 
         due = lead.env_steps >= lead.next_checkpoint
         if due or finished or stopping:
             tick = time.perf_counter()
-            for run in runs:
-                if due:
+            if due:
+                for run in runs:
                     run.counters.next_checkpoint += config.checkpoint_every
             trees, metas = zip(*(run.checkpoint(learner.arrays(g), timings, time.perf_counter() - start)
                                  for g, run in enumerate(runs)))

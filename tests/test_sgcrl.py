@@ -518,7 +518,10 @@ def test_a_kill_between_a_groups_renames_leaves_checkpoints_resume_completes(tmp
     dirs = [tmp_path / "seed0", tmp_path / "seed1"]
     for d in dirs:
         d.mkdir()
-    metas = lambda steps: [{"counters": {"env_steps": steps}, "seed": s} for s in range(2)]
+
+    def metas(steps):
+        return [{"counters": {"env_steps": steps}, "seed": s} for s in range(2)]
+
     rundir.save_checkpoints(dirs, [{"train_state": state}] * 2, metas(1))
     renames = []
 
