@@ -24,8 +24,8 @@ import rundir
 from config import Config
 
 # XLA's CPU backend spends more time coordinating threads than it saves on these small updates (BENCHMARKS.md,
-# "Many seeds at once"): each process asks for one compute thread, and more cores mean more processes. (With
-# jax 0.10.2 a lone process still puts some work on a second core: BENCHMARKS.md, the spiral's lone seeds.)
+# "Many seeds at once"): each process asks for one compute thread, and more cores mean more processes. (jax
+# 0.10.2 ignores the request and keeps one compute thread per core: BENCHMARKS.md, section 2, says why that stays.)
 SINGLE_THREADED_XLA = "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
 DEFAULT_GROUP_SIZE_CPU = 5
 
