@@ -397,3 +397,20 @@ def test_goal_sampling_computes_the_samplers_own_chance_of_drawing_s_star_as_the
     only_first = np.zeros_like(near)
     only_first[:, 0] = True
     assert goal_sampling.goal_fraction(observations, only_first, gamma) == 0.0
+
+
+def test_parked_reads_the_pull_slope_and_peak_off_a_similarity_map():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import parked
+
+    # a 1 x 5 corridor inside walls, s* at the right end: distances 4..0 along it
+    goal_distance = np.array([[np.inf] * 7, [np.inf, 4, 3, 2, 1, 0, np.inf], [np.inf] * 7])
+    value = [[None] * 7, [None, 1.0, 2.0, 3.0, 0.5, 9.0, None], [None] * 7]
+    row = {"value": value, "visited": [[1, 1], [1, 2], [1, 3]]}
+    facts = parked.map_facts(row, goal_distance)
+    assert facts["pull"] == pytest.approx(0.5 - 3.0)  # the unvisited neighbour (1, 4), not (1, 5) beyond it
+    assert facts["slope"] == pytest.approx(1.0)  # f rises toward s* over the visited cells
+    assert facts["peak"] == 0.0
+    value[1][1:4] = [3.0, 2.0, 1.0]
+    facts = parked.map_facts(row, goal_distance)
+    assert facts["slope"] == pytest.approx(-1.0) and facts["pull"] == pytest.approx(0.5 - 3.0)
