@@ -92,7 +92,9 @@ class Config:
     tau: float = _param(0.005, "SAC: the target networks' EMA term (tab:hyperparameters).")
     her_ratio: float = _param(0.8, "sac-her: fraction of rows whose goal is relabelled to a later state of their "
                                    "episode (HER's 'future' strategy with k = 4 goals per transition: 4/5).")
-    warmup_steps: int = _param(10_000, "Uniform-random transitions collected before the first update.")
+    warmup_steps: int = _param(10_000, "Uniform-random transitions collected before the first update (the "
+                                       "paper's 10k; the default preset's 14k is what the release's actors "
+                                       "ran on the spiral, SPEC §3.4).")
     buffer_steps: int = _param(1_000_000, "Replay capacity in transitions (whole episodes, FIFO).")
     updates_per_env_step: float = _param(1.0, "Gradient updates per environment step (the replay ratio).")
     updates_per_call: int = _param(50, "Updates fused into one jitted call with lax.scan (speed only).")
@@ -198,11 +200,13 @@ class Config:
 # actor trained on s* alone (the analysis of Bastankhah et al. 2026) and SAC's entropy target -dim(A) = -2
 # (Haarnoja et al. 2018) for the adaptive α. With those, the paper's 256-256 networks met the same rule by 2M
 # env steps (8 of seeds 0-9 by 0.61M, 7 of 100-109 by 0.79M; section 9, the ladder), four to six times sooner.
+# The release's actors stayed random for 13.8k transitions on the spiral (SPEC §3.4), not the table's 10k: a
+# 14k warm-up met the same rule again, 9 and 9 by 0.61M (section 9, "The release's warm-up").
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "default": {"num_envs": 16, "updates_per_env_step": 0.25, "batch_size": 32,
                 "entropy": "adaptive", "target_entropy": -2.0, "repr_norm": True, "actor_goals": "single",
-                "env_steps": 2_000_000},
+                "warmup_steps": 14_000, "env_steps": 2_000_000},
 }
 
 

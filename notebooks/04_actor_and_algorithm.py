@@ -83,7 +83,8 @@ assert np.array_equal(distinct_goals[rows], batch.commanded_goal) and len(states
 spiral = tasks.get_task("spiral")
 run_dir = Path(tempfile.mkdtemp()) / "spiral"
 config = sm.make_config("default", task="spiral", env_steps=STEPS, eval_every=max(STEPS // 20, 1000),
-                        hidden=(64, 64))  # the default until 2026-12-22: slower to explore, so the parking shows
+                        hidden=(64, 64), warmup_steps=10_000)  # the default until 2026-12-22: slower to explore,
+# so the parking shows
 summary = training.train(config, run_dir)
 print(json.dumps({k: summary[k] for k in ("env_steps", "updates", "wall_s", "first_success_episode",
                                           "best_eval_success", "cells_visited", "closest_goal_distance_cells")}))
@@ -112,7 +113,7 @@ display(Image(filename=run_dir / "plot.png"))
 # only that fixed point: most evaluations end there, and none succeeds. Later most seeds let go of the corner,
 # and then their episodes run along the whole corridor within a hundred thousand env steps (README, "Status of
 # the spiral": with these 64-64 networks and the default's options, 8 of 10 seeds solved the spiral by 4M env
-# steps, in a median of 1.3M; with the default's 256-256, 8 of seeds 0-9 by 0.4M).
+# steps, in a median of 1.3M; with the default's 256-256 and 14k warm-up, 9 of seeds 0-9 by 0.43M).
 # The next section shows a seed that did.
 
 # %%

@@ -90,9 +90,9 @@ def test_tasks_table_shows_the_spiral_and_its_single_goal():
     (["train", "spiral", "--updates-per-env-step", "0"], "--updates-per-env-step must be > 0"),
     (["train", "spiral", "--batch-size", "20000"], "lower --batch-size or raise --warmup-steps"),
     (["train", "spiral", "--no-such-flag"], "No such option"),
-    (["train", "spiral", "--steps", "5000"], "--steps (5,000) is below --warmup-steps (10,000)"),
+    (["train", "spiral", "--steps", "5000"], "--steps (5,000) is below --warmup-steps (14,000)"),
     (["train", "--steps", "20000"], "name the TASK to train on: spiral, impossible"),
-    (["ablate", "--explore", "multi", "--steps", "5000"], "--steps (5,000) is below --warmup-steps (10,000)"),
+    (["ablate", "--explore", "multi", "--steps", "5000"], "--steps (5,000) is below --warmup-steps (14,000)"),
 ])
 def test_bad_input_gets_one_line_and_exit_code_2(args, message, tmp_path):
     result = sgcrl_mini(*args, cwd=tmp_path)
