@@ -115,6 +115,9 @@ def similarity(out: Path, every: int, run_dirs: list[Path]) -> None:
 def sawyer(group: Path, at: float) -> None:
     for run_dir in seed_dirs(group):
         rows = [r for r in analysis.read_run(run_dir)["rows"] if r["env_steps"] <= at]
+        if not rows:  # a seed stopped before its first evaluation (or not yet started)
+            print(f"| {run_dir.name.removeprefix('seed')} | no evaluation logged |")
+            continue
         with open(run_dir / "episodes.csv", newline="") as f:
             episodes = [e for e in csv.DictReader(f) if int(e["env_steps"]) <= at]
         warmup_steps = json.loads((run_dir / "config.json").read_text())["warmup_steps"]

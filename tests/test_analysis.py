@@ -414,3 +414,15 @@ def test_parked_reads_the_pull_slope_and_peak_off_a_similarity_map():
     value[1][1:4] = [3.0, 2.0, 1.0]
     facts = parked.map_facts(row, goal_distance)
     assert facts["slope"] == pytest.approx(-1.0) and facts["pull"] == pytest.approx(0.5 - 3.0)
+
+
+def test_sawyer_table_names_a_seed_that_logged_no_evaluation_instead_of_failing(tmp_path, capsys):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import results_files
+
+    group = tmp_path / "group"
+    (group / "seed4").mkdir(parents=True)
+    (group / "group.json").write_text(json.dumps({"seeds": [4]}))
+    (group / "seed4" / "metrics.jsonl").write_text("")
+    results_files.sawyer(group, float("inf"))
+    assert capsys.readouterr().out.strip() == "| 4 | no evaluation logged |"
