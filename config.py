@@ -94,7 +94,7 @@ class Config:
                                    "episode (HER's 'future' strategy with k = 4 goals per transition: 4/5).")
     warmup_steps: int = _param(10_000, "Uniform-random transitions collected before the first update (the "
                                        "paper's 10k; the default preset's 14k is what the release's actors "
-                                       "ran on the spiral, SPEC §3.4).")
+                                       "ran on the spiral, by its published logs).")
     buffer_steps: int = _param(1_000_000, "Replay capacity in transitions (whole episodes, FIFO).")
     updates_per_env_step: float = _param(1.0, "Gradient updates per environment step (the replay ratio).")
     updates_per_call: int = _param(50, "Updates fused into one jitted call with lax.scan (speed only).")
