@@ -15,7 +15,6 @@ along the maze from the map's peak to s*).
 """
 
 import argparse
-import json
 import statistics
 import sys
 from pathlib import Path
@@ -24,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parents[1]))
 import tasks  # noqa: E402
-from analysis import permutation_test  # noqa: E402
+from analysis import permutation_test, read_run, read_similarity, similarity_grid  # noqa: E402
 from study import seed_dirs  # noqa: E402
 
 LOGGED = {
@@ -54,7 +53,7 @@ def ranks(x: np.ndarray) -> np.ndarray:
 
 def map_facts(row: dict, goal_distance: np.ndarray) -> dict:
     """The pull, slope and peak distance of one similarity.jsonl row (``goal_distance`` a (rows, cols) grid)."""
-    value = np.array([[np.nan if v is None else v for v in line] for line in row["value"]], np.float64)
+    value = similarity_grid(row)
     visited = np.zeros(value.shape, bool)
     for r, c in row["visited"]:
         visited[r, c] = True
@@ -71,11 +70,10 @@ def map_facts(row: dict, goal_distance: np.ndarray) -> dict:
 
 
 def seed_row(run_dir: Path, at: int, goal_distance: np.ndarray) -> dict:
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    row = [r for r in rows if r["env_steps"] <= at][-1]
+    row = [r for r in read_run(run_dir)["rows"] if r["env_steps"] <= at][-1]
     row["margin"] = row["train/logits_pos"] - row["train/logits_neg"]
-    maps = [json.loads(line) for line in (run_dir / "similarity.jsonl").read_text().splitlines()]
-    return {**row, **map_facts([m for m in maps if m["env_steps"] <= at][-1], goal_distance)}
+    latest_map = [m for m in read_similarity(run_dir) if m["env_steps"] <= at][-1]
+    return {**row, **map_facts(latest_map, goal_distance)}
 
 
 def spread(values: list[float]) -> str:

@@ -82,9 +82,9 @@ assert np.array_equal(distinct_goals[rows], batch.commanded_goal) and len(states
 # %%
 spiral = tasks.get_task("spiral")
 run_dir = Path(tempfile.mkdtemp()) / "spiral"
+# 64-64 networks and a 10k warm-up, the default until 2026-12-22: slower to explore, so the parking shows
 config = sm.make_config("default", task="spiral", env_steps=STEPS, eval_every=max(STEPS // 20, 1000),
-                        hidden=(64, 64), warmup_steps=10_000)  # the default until 2026-12-22: slower to explore,
-# so the parking shows
+                        hidden=(64, 64), warmup_steps=10_000)
 summary = training.train(config, run_dir)
 print(json.dumps({k: summary[k] for k in ("env_steps", "updates", "wall_s", "first_success_episode",
                                           "best_eval_success", "cells_visited", "closest_goal_distance_cells")}))
