@@ -1,9 +1,9 @@
 """The paper's claim as a test: commanded with the one hard goal s*, the default explores the spiral to it.
 
-The spiral's s* lies 54 cells along a corridor that turns four times; the random warm-up reaches 14-22 of its
-55 cells. Collection on sampled goals (``explore="multi"``), the range-of-difficulties exploration the paper
-compares against (fig. ``envs``), solves none of these ten seeds at this budget, so the test fails if
-collection stops commanding s* (BENCHMARKS.md section 9, "The learning test of emergence").
+The spiral's s* lies 54 cells along a corridor that winds out from the centre; random actions reach about a
+third of its 55 cells in the warm-up. Collection on sampled goals (``explore="multi"``), the range-of-difficulties
+exploration the paper compares against (fig. ``envs``), solves none of these ten seeds at this budget, so the
+test fails if collection stops commanding s* (BENCHMARKS.md section 9, "The learning test of emergence").
 """
 
 import dataclasses
