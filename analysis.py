@@ -102,10 +102,11 @@ def permutation_test(a: list[float], b: list[float], resamples: int = 100_000, s
 
 
 def read_run(run_dir: Path) -> dict:
-    """A run's summary (None while it is still running) and its learning curve."""
-    summary_path = run_dir / "summary.json"
+    """A run's summary (None while it is still running) and its learning curve (empty before its first row,
+    or before a group's worker has reached this seed)."""
+    summary_path, metrics_path = run_dir / "summary.json", run_dir / "metrics.jsonl"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    rows = [json.loads(line) for line in metrics_path.read_text().splitlines()] if metrics_path.exists() else []
     return {"summary": summary, "rows": rows}
 
 

@@ -424,5 +424,7 @@ def test_sawyer_table_names_a_seed_that_logged_no_evaluation_instead_of_failing(
     (group / "seed4").mkdir(parents=True)
     (group / "group.json").write_text(json.dumps({"seeds": [4]}))
     (group / "seed4" / "metrics.jsonl").write_text("")
+    (group / "seed5").mkdir()  # a seed whose worker never reached it has no metrics file at all
+    (group / "group.json").write_text(json.dumps({"seeds": [4, 5]}))
     results_files.sawyer(group, float("inf"))
-    assert capsys.readouterr().out.strip() == "| 4 | no evaluation logged |"
+    assert capsys.readouterr().out.split("\n")[:2] == ["| 4 | no evaluation logged |", "| 5 | no evaluation logged |"]
