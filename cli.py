@@ -646,26 +646,35 @@ def evaluate(
     run: Path = typer.Argument(..., help="A run directory with a checkpoint."),
     episodes: int = typer.Option(20, min=1, help="Evaluation episodes."),
     seed: int = typer.Option(0, min=0, help="Seed of the evaluation episodes (and perturbations)."),
-    perturb: Optional[str] = typer.Option(None, help="Sawyer tasks: 'static' (object moved at the start) or "
-                                                     "'dynamic' (at t = 20 box, 50 peg and bin)."),
+    perturb: Optional[str] = typer.Option(None, help="Sawyer tasks: 'static' (object moved at the start), "
+                                                     "'dynamic' (at t = 20 box, 50 peg and bin), or 'all': "
+                                                     "unperturbed, static and dynamic on the same episodes, "
+                                                     "each perturbed one with Fisher's p against unperturbed."),
     video: Optional[Path] = typer.Option(None, help="Write the first episode as a GIF here."),
 ) -> None:
     """Run the saved deterministic policy on the single goal and report its success rate with a 95% interval."""
     import analysis
 
-    if perturb is not None and perturb not in ("static", "dynamic"):
-        fail(f"--perturb must be one of static, dynamic; got {perturb!r}")
+    if perturb is not None and perturb not in ("static", "dynamic", "all"):
+        fail(f"--perturb must be one of static, dynamic, all; got {perturb!r}")
     if video is not None and video.suffix.lower() != ".gif":
         fail(f"--video writes a GIF: give a file name ending in .gif; got {str(video)!r}")
     if not (run / "config.json").exists():
         fail(f"{run} is not a run directory (no config.json)")
+    kinds = [None, "static", "dynamic"] if perturb == "all" else [perturb]
     try:
-        result = analysis.evaluate_run(run, episodes, seed, perturb, video)
+        results = [analysis.evaluate_run(run, episodes, seed, kind, video if i == 0 else None)
+                   for i, kind in enumerate(kinds)]
     except ValueError as error:
         fail(str(error))
-    low, high = result["ci95"]
-    console.print(f"{result['task']}: success {result['successes']}/{episodes} = {result['success_rate']:.2f} "
-                  f"(95% interval {low:.2f}-{high:.2f})" + (f", perturbation {perturb}" if perturb else ""))
+    for kind, result in zip(kinds, results):
+        low, high = result["ci95"]
+        line = (f"{result['task']}: success {result['successes']}/{episodes} = {result['success_rate']:.2f} "
+                f"(95% interval {low:.2f}-{high:.2f})" + (f", perturbation {kind}" if kind else ""))
+        if perturb == "all" and kind:
+            p = analysis.fisher_exact(result["successes"], episodes, results[0]["successes"], episodes)
+            line += f", p = {p:.2g} against unperturbed"
+        console.print(line)
     if video is not None:
         console.print(f"wrote {video}")
 

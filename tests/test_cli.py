@@ -93,6 +93,7 @@ def test_tasks_table_shows_the_spiral_and_its_single_goal():
     (["train", "spiral", "--steps", "5000"], "--steps (5,000) is below --warmup-steps (14,000)"),
     (["train", "--steps", "20000"], "name the TASK to train on: spiral, impossible"),
     (["ablate", "--explore", "multi", "--steps", "5000"], "--steps (5,000) is below --warmup-steps (14,000)"),
+    (["eval", "runs/none", "--perturb", "both"], "--perturb must be one of static, dynamic, all; got 'both'"),
 ])
 def test_bad_input_gets_one_line_and_exit_code_2(args, message, tmp_path):
     result = sgcrl_mini(*args, cwd=tmp_path)

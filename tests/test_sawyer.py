@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import tasks
+from analysis import fisher_exact
 
 ROOT = Path(__file__).parents[1]
 BIN, BOX, PEG = (tasks.get_task(name) for name in ("sawyer-bin", "sawyer-box", "sawyer-peg"))
@@ -211,6 +212,16 @@ def test_sawyer_smoke_run_trains_evaluates_perturbs_and_renders(tmp_path):
     evaluated = cli("eval", str(run), "--episodes", "2", "--perturb", "dynamic")
     assert evaluated.returncode == 0, evaluated.stderr
     assert "success 0/2" in evaluated.stdout or "success 1/2" in evaluated.stdout or "success 2/2" in evaluated.stdout
+    # --perturb all: the three evaluations of the same episodes, as the separate commands give them, with p
+    each = [cli("eval", str(run), "--episodes", "2", *flags).stdout.strip()
+            for flags in ([], ["--perturb", "static"], ["--perturb", "dynamic"])]
+    together = cli("eval", str(run), "--episodes", "2", "--perturb", "all")
+    assert together.returncode == 0, together.stderr
+    lines = together.stdout.strip().splitlines()
+    assert lines[0] == each[0] and lines[1].startswith(each[1]) and lines[2].startswith(each[2])
+    counts = [int(line.split("success ")[1].split("/")[0]) for line in lines]
+    for line, count in zip(lines[1:], counts[1:]):
+        assert line.endswith(f", p = {fisher_exact(count, 2, counts[0], 2):.2g} against unperturbed")
     if not gl_available():
         pytest.skip("no OpenGL library for offscreen rendering (install libosmesa6)")
     gif = tmp_path / "box.gif"
