@@ -674,7 +674,7 @@ def evaluate(
         if perturb == "all" and kind:
             p = analysis.fisher_exact(result["successes"], episodes, results[0]["successes"], episodes)
             line += f", p = {p:.2g} against unperturbed"
-        console.print(line)
+        console.print(line, soft_wrap=True)  # one line per evaluation, whatever the width
     if video is not None:
         console.print(f"wrote {video}")
 

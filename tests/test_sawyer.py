@@ -215,7 +215,7 @@ def test_sawyer_smoke_run_trains_evaluates_perturbs_and_renders(tmp_path):
     # --perturb all: the three evaluations of the same episodes, as the separate commands give them, with p
     each = [cli("eval", str(run), "--episodes", "2", *flags).stdout.strip()
             for flags in ([], ["--perturb", "static"], ["--perturb", "dynamic"])]
-    together = cli("eval", str(run), "--episodes", "2", "--perturb", "all")
+    together = cli("eval", str(run), "--episodes", "2", "--perturb", "all", COLUMNS="60")  # a line each, unwrapped
     assert together.returncode == 0, together.stderr
     lines = together.stdout.strip().splitlines()
     assert lines[0] == each[0] and lines[1].startswith(each[1]) and lines[2].startswith(each[2])
