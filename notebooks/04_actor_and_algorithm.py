@@ -113,7 +113,7 @@ display(Image(filename=run_dir / "plot.png"))
 # only that fixed point: most evaluations end there, and none succeeds. Later most seeds let go of the corner,
 # and then their episodes run along the whole corridor within a hundred thousand env steps (README, "Status of
 # the spiral": with these 64-64 networks and the default's options, 8 of 10 seeds solved the spiral by 4M env
-# steps, in a median of 1.3M; with the default's 256-256 and 14k warm-up, 9 of seeds 0-9 by 0.43M).
+# steps, in a median of 1.43M; with the default's 256-256 and 14k warm-up, 9 of seeds 0-9 by 0.43M).
 # The next section shows a seed that did.
 
 # %%
@@ -127,7 +127,7 @@ assert summary["best_eval_success"] == 0 and ends.count(51) > 0.8 * len(ends)
 # ## A seed in which exploration emerges
 #
 # `results/spiral_emergence_default_seed2.json` is the record of one long run (seed 2 of the 64-64 default's
-# `sgcrl-mini train spiral --seeds 0-9 --hidden 64,64 --steps 4000000`, 1,977 s for the ten seeds on two cores;
+# `sgcrl-mini train spiral --seeds 0-9 --hidden 64,64 --warmup-steps 10000 --steps 4000000 --out runs/default`, 1,977 s for the ten seeds on two cores;
 # the record is written by
 # `python benchmarks/results_files.py emergence runs/default/seed2 results/spiral_emergence_default_seed2.json
 # 1000000,1100800,1190400,4000000`): its evaluations, the closest approach of its training episodes to $s^*$,

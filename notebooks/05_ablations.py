@@ -230,7 +230,7 @@ for data in ("maze", "warmup"):
 # %% [markdown]
 # With the default as it was before 2026-12-21 (the paper's critic and mixed actor goals, target entropy 0) at
 # its 8M env steps, the same grid's four cells (`sgcrl-mini ablate --grid
-# explore,actor-goals`, 53, 42, 53 and 41 minutes on two cores on a fast day). Now the single-goal default solves
+# explore,actor-goals`, 52, 42, 52 and 41 minutes on two cores on a fast day). Now the single-goal default solves
 # some seeds, and both of the paper's comparisons point its way: single-goal collection with the mixed actor
 # loss solves more seeds than a single-goal actor loss (fig. `ablations`) and than range-of-difficulties
 # collection (fig. `envs`). At ten seeds neither gap is significant: 3 of 10 against 1 of 10 each. With
@@ -270,7 +270,8 @@ assert monolithic_8m["critic_accuracy"] > 1.5 * inner_8m["critic_accuracy"]
 
 # %% [markdown]
 # ## Exercises
-# 1. Add `"actor_goals": ["single"]` to the ablation: the paper's 2×2 grid. Which of the four does best here?
+# 1. Add `"actor_goals": ["mixed"]` to the ablation (the default's are `single`): the paper's 2×2 grid.
+#    Which of the four does best here?
 # 2. Run the monolithic critic (`{"critic": ["monolithic"]}`): both critics then use batch 32. Why does the
 #    paper's footnote say the monolithic critic ran out of memory at batch 256?
 # 3. Recompute the ψ-norm map after longer training (`range(400)`), or on the walks of notebook 3 that start

@@ -110,8 +110,9 @@ assert len(starts) <= len(visited) < len(starts) + EPISODES // 4
 # (its 4-D action, 150 steps, our state and success rule), it picks the block and drops it in the bin. The
 # solved state is not s\* exactly: the hand and the gripper never match the hand-built goal, so success sits at
 # $\lVert s - s^*\rVert \approx 0.08$. That is the scale of the "closest approach" that training logs: in
-# RESULTS.md ("Bin"), three seeds at the paper's update ratio ran 10,000 episodes each and their episodes came
-# no nearer than 0.17 (the random warm-up: 0.20-0.25).
+# RESULTS.md ("Bin: three seeds at one update per env step", before the default's options), three seeds ran
+# 10,000 episodes each and their episodes came no nearer than 0.17 (the random warm-up: 0.20-0.25); the
+# 256-256 default's five, all of which put the block in the bin, came to 0.03-0.11 ("Bin: the 256-256 default").
 
 # %%
 from metaworld.policies import SawyerBinPickingV3Policy

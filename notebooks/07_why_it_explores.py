@@ -16,7 +16,7 @@
 # ten-seed run of the default preset as it was before 2026-12-21, with the paper's unbounded critic and 64-64 networks,
 #
 # ```
-# sgcrl-mini train spiral --seeds 0-9 --steps 4000000 --hidden 64,64 --no-repr-norm --actor-goals mixed --target-entropy 0 --out runs/default-4m
+# sgcrl-mini train spiral --seeds 0-9 --steps 4000000 --hidden 64,64 --no-repr-norm --actor-goals mixed --target-entropy 0 --warmup-steps 10000 --out runs/default-4m
 # python benchmarks/results_files.py similarity results/why-it-explores.json 10 runs/default-4m/seed5 runs/default-4m/seed6
 # ```
 #
@@ -202,8 +202,9 @@ assert share > 0.8 and after_solved < 0.3
 # env steps later, the greedy policy stopped obeying the straight line (the last two fractions). In this
 # picture a bounded critic, one whose values over unseen cells cannot run away, is the experiment to try next.
 # It was tried: the default preset now bounds the critic (`repr_norm`) and, with the actor trained on $s^*$ and
-# a lower entropy target, solved 16 of 20 spiral seeds by 4M env steps with 64-64 networks, and 15 of 20 by 2M
-# with the paper's 256-256, its width since 2026-12-22 (README, "Status of the spiral").
+# a lower entropy target, solved 16 of 20 spiral seeds by 4M env steps with 64-64 networks, 15 of 20 by 2M
+# with the paper's 256-256, its width since 2026-12-22, and 18 of 20 by 0.61M with the release's 14k random
+# warm-up, its warm-up since 2026-12-24 (README, "Status of the spiral").
 #
 # *Further exercises.* (1) Does a seed's `similarity/unvisited_max` in `metrics.jsonl` predict, early on, whether
 # it will park? Compare the ten seeds of a `--seeds 0-9` run. (2) Train with the default, whose `--repr-norm` bounds the
