@@ -103,6 +103,32 @@ def test_bad_input_gets_one_line_and_exit_code_2(args, message, tmp_path):
     assert list(tmp_path.iterdir()) == []  # nothing written
 
 
+def test_eval_perturb_all_tests_each_perturbed_count_against_the_unperturbed_one(tmp_path, monkeypatch):
+    # Counts a real policy could give (the smoke test's tiny one scores 0 everywhere, where every p is 1).
+    from typer.testing import CliRunner
+
+    import analysis
+    import cli
+
+    counts = {None: 9, "static": 7, "dynamic": 2}
+
+    def evaluate_run(run, episodes, seed, perturb, video):
+        return {"task": "sawyer-peg", "successes": counts[perturb], "success_rate": counts[perturb] / episodes,
+                "ci95": analysis.wilson_interval(counts[perturb], episodes)}
+
+    monkeypatch.setattr(analysis, "evaluate_run", evaluate_run)
+    (tmp_path / "config.json").write_text("{}")
+    result = CliRunner().invoke(cli.app, ["eval", str(tmp_path), "--episodes", "10", "--perturb", "all"])
+    assert result.exit_code == 0, result.output
+    lines = result.output.strip().splitlines()
+    assert [line.split(": success ")[1].split(" ")[0] for line in lines] == ["9/10", "7/10", "2/10"]
+    assert "p = " not in lines[0]
+    for line, kind in zip(lines[1:], ["static", "dynamic"]):
+        p = analysis.fisher_exact(counts[kind], 10, counts[None], 10)
+        assert line.endswith(f", perturbation {kind}, p = {p:.2g} against unperturbed")
+    assert lines[2].endswith("p = 0.0055 against unperturbed")  # 2/10 against 9/10, not against 7/10 (0.07)
+
+
 def test_an_existing_run_directory_is_not_overwritten(tmp_path):
     run_dir = tmp_path / "run"
     run_dir.mkdir()
