@@ -111,9 +111,10 @@ display(Image(filename=run_dir / "plot.png"))
 # the critic's extrapolation (notebook 3), and it rises in a straight line toward $(10, 10)$ (BENCHMARKS.md,
 # Findings), so the greedy action points down-right, into that corner. A run of this notebook's size shows
 # only that fixed point: most evaluations end there, and none succeeds. Later most seeds let go of the corner,
-# and then their episodes run along the whole corridor within a hundred thousand env steps (README, "Status of
-# the spiral": with these 64-64 networks and the default's options, 8 of 10 seeds solved the spiral by 4M env
-# steps, in a median of 1.43M; with the default's 256-256 and 14k warm-up, 9 of seeds 0-9 by 0.43M).
+# and then their episodes run along the whole corridor within a hundred thousand env steps
+# (README, "Status of the spiral", and RESULTS.md: with these 64-64 networks and the default's options, 8 of 10
+# seeds solved the spiral by 4M env steps, in a median of 1.43M; with the default's 256-256 and 14k warm-up, 9 of
+# seeds 0-9 by 0.43M).
 # The next section shows a seed that did.
 
 # %%

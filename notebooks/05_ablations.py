@@ -189,12 +189,13 @@ assert abs(stuck["cells_visited"] - control["cells_visited"]) < 2 * max(stuck["c
                                                                         control["cells_visited_se"])
 
 # %% [markdown]
-# The paper's fig. `ablations` grid, ten seeds × 2M env steps each cell (RESULTS.md has the commands; half an
-# hour to an hour each on two cores): single-goal collection with the mixed actor loss (SGCRL), with a
-# single-goal actor loss, and range-of-difficulties collection (CRL) with each of the two. Then, for fig.
-# `monolithic`, ten seeds of each critic at 2M env steps, and the two critics fitted for 20k updates to the *same*
-# random-walk episodes and scored on held-out ones (`benchmarks/critic_accuracy.py`), which the training runs
-# cannot do: each critic there sees its own agent's data.
+# With the default as it was on 2026-12-17 (the paper's critic and mixed actor goals, target entropy 0, 64-64
+# networks, batch 32), the paper's fig. `ablations` grid, ten seeds × 2M env steps each cell (RESULTS.md's
+# appendix has the commands; half an hour to an hour each on two cores): single-goal collection with the mixed
+# actor loss (SGCRL), with a single-goal actor loss, and range-of-difficulties collection (CRL) with each of the
+# two. Then, for fig. `monolithic`, ten seeds of each critic at 2M env steps, and the two critics fitted for 20k
+# updates to the *same* random-walk episodes and scored on held-out ones (`benchmarks/critic_accuracy.py`), which
+# the training runs cannot do: each critic there sees its own agent's data.
 
 # %%
 grid = table("spiral-grid-2m")
@@ -208,7 +209,8 @@ for name, (accuracy, loss) in held_out.items():
 
 # %%
 sgcrl_2m, single_actor, crl, crl_single_actor = grid.values()
-# Nothing separates at 2M: at most one seed of ten solved in any cell (the single-goal actor loss's seed 0).
+# With that default nothing separates at 2M: at most one seed of ten solved in any cell (the single-goal actor
+# loss's seed 0). Today's default solves 6 of 10 by 2M, against 0 of 10 with mixed actor goals (README).
 assert sgcrl_2m["solved"] == 0 and single_actor["solved"] == 1 and crl["solved"] == crl_single_actor["solved"] == 0
 # Random starts: range-of-difficulties collection visits all 55 cells in every seed, and its critic's batches
 # are the easiest to tell apart; the accuracy a run logs follows its data, not only its critic.
@@ -228,13 +230,13 @@ for data in ("maze", "warmup"):
     assert held_out[f"{data}/monolithic"][1] > held_out[f"{data}/inner"][1]
 
 # %% [markdown]
-# With the default as it was before 2026-12-21 (the paper's critic and mixed actor goals, target entropy 0) at
-# its 8M env steps, the same grid's four cells (`sgcrl-mini ablate --grid
-# explore,actor-goals`, 52, 42, 52 and 41 minutes on two cores on a fast day). Now the single-goal default solves
-# some seeds, and both of the paper's comparisons point its way: single-goal collection with the mixed actor
-# loss solves more seeds than a single-goal actor loss (fig. `ablations`) and than range-of-difficulties
-# collection (fig. `envs`). At ten seeds neither gap is significant: 3 of 10 against 1 of 10 each. With
-# range-of-difficulties collection a single-goal actor loss solves 3 of 10 too, none of them for long.
+# With the default as it was before 2026-12-21 (the paper's critic and mixed actor goals, target entropy 0) at its
+# 8M env steps, the same grid's four cells (`sgcrl-mini ablate --grid explore,actor-goals`, 52, 42, 52 and 41
+# minutes on two cores on a fast day). At 8M that default solves some seeds, and both of the paper's comparisons
+# point its way (today's default reverses the actor-goal one): single-goal collection with the mixed actor loss
+# solves more seeds than a single-goal actor loss (fig. `ablations`) and than range-of-difficulties collection
+# (fig. `envs`). At ten seeds neither gap is significant: 3 of 10 against 1 of 10 each. With range-of-difficulties
+# collection a single-goal actor loss solves 3 of 10 too, none of them for long.
 
 # %%
 grid_8m = table("spiral-grid-8m")
