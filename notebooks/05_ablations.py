@@ -58,19 +58,23 @@ analysis.plot_comparison(runs, root / "comparison.png", title=f"{TASK}: single v
 display(Image(filename=root / "comparison.png"))
 
 # %% [markdown]
-# A run this small does not separate the two in success: on the open room (the CI budget) both variants'
-# deterministic policies reach the far corner, and on the u-maze neither reaches the goal behind the wall
-# within 100k env steps. What differs is exploration. Range-of-difficulties episodes start anywhere in the
-# maze, so they visit every free cell in every seed; single-goal episodes all start at the same state and
-# visit only the cells they get to: all 16 of the open room, but 12 to 15 of the u-maze's 17. RESULTS.md
-# measures the same on the spiral at 100k env steps, where neither succeeds either.
+# Three seeds are an anecdote, not a comparison. On the open room (the CI budget) both variants' deterministic
+# policies reach the far corner. On the u-maze, the goal behind a wall, one full-size run (2026-12-24, the 2-core
+# machine) ended with range-of-difficulties collection solving 2 of 3 seeds by 100k env steps and single-goal
+# collection none, though two single-goal seeds had reached s* in training (episodes 518 and 681): on a maze this
+# small, episodes that start anywhere meet the goal from the first, as SAC + HER's do in RESULTS.md's u-maze
+# study. What always differs is coverage. Range-of-difficulties episodes start anywhere in the maze, so they
+# visit every free cell in every seed; single-goal episodes all start at the same state and visit only the cells
+# they get to (15 to 17 of the u-maze's 17 in that run). On the 54-cell spiral single-goal collection wins: 8 of
+# 10 seeds solved against 1 of 10 by 4M env steps (README).
 
 # %%
 single, multi = results["explore=single"], results["explore=multi"]
 free_cells = int((tasks.get_task(TASK).walls == 0).sum())
-assert single["final_eval_success"] == multi["final_eval_success"] == (1.0 if TASK == "open" else 0.0)
 assert multi["cells_visited"] == free_cells and multi["cells_visited_se"] == 0  # every free cell, every seed
-assert single["cells_visited"] == free_cells if TASK == "open" else single["cells_visited"] < free_cells
+if TASK == "open":  # both reach the far corner, and single-goal episodes walk the whole room
+    assert single["final_eval_success"] == multi["final_eval_success"] == 1.0
+    assert single["cells_visited"] == free_cells
 
 # %% [markdown]
 # ## ψ-norm maps
