@@ -62,11 +62,11 @@ display(Image(filename=root / "comparison.png"))
 # policies reach the far corner. On the u-maze, the goal behind a wall, one full-size run (2026-12-24, the 2-core
 # machine) ended with range-of-difficulties collection solving 2 of 3 seeds by 100k env steps and single-goal
 # collection none, though two single-goal seeds had reached s* in training (episodes 518 and 681): on a maze this
-# small, episodes that start anywhere meet the goal from the first, as SAC + HER's do in RESULTS.md's u-maze
-# study. What always differs is coverage. Range-of-difficulties episodes start anywhere in the maze, so they
-# visit every free cell in every seed; single-goal episodes all start at the same state and visit only the cells
-# they get to (15 to 17 of the u-maze's 17 in that run). On the 54-cell spiral single-goal collection wins: 8 of
-# 10 seeds solved against 1 of 10 by 4M env steps (README).
+# small, episodes that start anywhere meet the goal from the first. What always differs is coverage.
+# Range-of-difficulties episodes start anywhere in the maze, so they visit every free cell in every seed;
+# single-goal episodes all start at the same state and visit only the cells they get to (15 to 17 of the u-maze's
+# 17 in that run). On the 54-cell spiral single-goal collection wins: with the default's options and 64-64
+# networks, 8 of 10 seeds solved against 1 of 10 by 4M env steps (README).
 
 # %%
 single, multi = results["explore=single"], results["explore=multi"]
@@ -214,7 +214,8 @@ for name, (accuracy, loss) in held_out.items():
 # %%
 sgcrl_2m, single_actor, crl, crl_single_actor = grid.values()
 # With that default nothing separates at 2M: at most one seed of ten solved in any cell (the single-goal actor
-# loss's seed 0). Today's default solves 6 of 10 by 2M, against 0 of 10 with mixed actor goals (README).
+# loss's seed 0). The default of 2026-12-21 (its options, 64-64) solved 6 of 10 by 2M, against 0 of 10 with
+# mixed actor goals (README).
 assert sgcrl_2m["solved"] == 0 and single_actor["solved"] == 1 and crl["solved"] == crl_single_actor["solved"] == 0
 # Random starts: range-of-difficulties collection visits all 55 cells in every seed, and its critic's batches
 # are the easiest to tell apart; the accuracy a run logs follows its data, not only its critic.
@@ -237,10 +238,10 @@ for data in ("maze", "warmup"):
 # With the default as it was before 2026-12-21 (the paper's critic and mixed actor goals, target entropy 0) at its
 # 8M env steps, the same grid's four cells (`sgcrl-mini ablate --grid explore,actor-goals`, 52, 42, 52 and 41
 # minutes on two cores on a fast day). At 8M that default solves some seeds, and both of the paper's comparisons
-# point its way (today's default reverses the actor-goal one): single-goal collection with the mixed actor loss
-# solves more seeds than a single-goal actor loss (fig. `ablations`) and than range-of-difficulties collection
-# (fig. `envs`). At ten seeds neither gap is significant: 3 of 10 against 1 of 10 each. With range-of-difficulties
-# collection a single-goal actor loss solves 3 of 10 too, none of them for long.
+# point its way (the default of 2026-12-21 reversed the actor-goal one): single-goal collection with the mixed
+# actor loss solves more seeds than a single-goal actor loss (fig. `ablations`) and than range-of-difficulties
+# collection (fig. `envs`). At ten seeds neither gap is significant: 3 of 10 against 1 of 10 each. With
+# range-of-difficulties collection a single-goal actor loss solves 3 of 10 too, none of them for long.
 
 # %%
 grid_8m = table("spiral-grid-8m")
