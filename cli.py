@@ -285,9 +285,9 @@ def resumed_group(out: Path, preset: Optional[str], options: dict):
 
 def execute_plan(plan: dict, config, out: Path, workers: int, backend: str,
                  label: str = "") -> list[Optional[dict]]:
-    """Train every group of ``plan`` (seeds of ``config``) under ``out/seedN``: in this process when one job is
-    left and the backend is local, else on ``workers`` processes or Ray tasks. Returns the seeds' summaries
-    (None for a seed that has none yet)."""
+    """Train every group of ``plan`` (seeds of ``config``) under ``out/seedN``: one after another in this process
+    when the backend is local and one worker or one job is left, else on ``workers`` processes or Ray tasks.
+    Returns the seeds' summaries (None for a seed that has none yet)."""
     import launch
     import rundir
     import training
@@ -308,9 +308,10 @@ def execute_plan(plan: dict, config, out: Path, workers: int, backend: str,
     stop = {"requested": False}
     try:
         with stop_on_ctrl_c(display, stop), display.live():
-            if backend == "local" and len(jobs) <= 1:
+            if backend == "local" and (workers == 1 or len(jobs) <= 1):  # one group after another, in this process
                 for job in jobs:
-                    launch.run_job(job, on_progress=display.update, should_stop=lambda: stop["requested"])
+                    if not stop["requested"]:
+                        launch.run_job(job, on_progress=display.update, should_stop=lambda: stop["requested"])
             else:
                 def watch():
                     display.update([progress_of_dir(dir_of(seed), seed) for seed in plan["seeds"]])
@@ -521,8 +522,14 @@ def ablate(
         if resume and not (out / "ablation.json").exists():
             fail(f"--resume: {out} holds no ablation (no ablation.json); pass --force to overwrite it, or --out "
                  "to choose another")
-        if resume and json.loads((out / "ablation.json").read_text()) != plan:
-            fail(f"--resume: the ablation in {out} compared other variants, seeds or budgets")
+        if resume:
+            saved = json.loads((out / "ablation.json").read_text())
+            if {**saved, "groups": None} != {**plan, "groups": None}:
+                fail(f"--resume: the ablation in {out} compared other variants, seeds or budgets")
+            if group_size is not None and saved["groups"] != groups:
+                fail(f"--resume: the ablation in {out} ran the groups {saved['groups']}; drop --group-size to "
+                     "keep them")
+            groups = plan["groups"] = saved["groups"]  # as train --resume keeps group.json's, whatever --jobs
         if force:
             import shutil
 

@@ -9,8 +9,9 @@ worker processes, or as Ray tasks (``backend='ray'``, the optional ``ray`` extra
 Seed S trained inside a group draws exactly the random numbers it draws alone (its JAX keys and NumPy
 generators are its own), but batching changes the floating-point rounding of XLA's kernels, so its results are
 reproducible for the same group, not bit-identical to seed S alone (README, "Many seeds at once"). The groups
-depend only on the seeds and ``group_size``, never on ``jobs`` or the backend, so the same command gives the
-same numbers however many cores run it.
+depend only on the seeds and ``group_size`` (whose default follows ``jobs``: :func:`default_group_size`), never
+on the backend, and a resumed run keeps its own, so the same seeds and groups give the same numbers however
+many cores run them.
 """
 
 from __future__ import annotations

@@ -241,8 +241,11 @@ def test_ablate_runs_end_to_end_and_plot_reads_it(tmp_path):
     assert list(side_by_side) == ["algo=sgcrl (open)", "SAC"] and side_by_side["SAC"]["seeds"] == [0, 1]
     assert side_by_side["SAC"] == results["algo=sac"] | {"against": "algo=sgcrl (open)"}
 
-    again = cli(*args, "--resume")
-    assert again.returncode == 0 and "6 run(s) finished already" in again.stdout
+    # Resumed with another --jobs, whose default groups would be [0], [1]: the saved groups are kept.
+    again = cli(*args, "--resume", "--jobs", "6")
+    assert again.returncode == 0 and "6 run(s) finished already" in again.stdout, again.stderr
+    regrouped = cli(*args, "--resume", "--group-size", "1")
+    assert regrouped.returncode == 2 and "drop --group-size" in regrouped.stderr
     refused = cli(*args)
     assert refused.returncode == 2 and "already exists" in refused.stderr
 
