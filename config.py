@@ -45,7 +45,8 @@ class Config:
     seed: int = _param(0, "Seed of everything: network init, sampling, environment noise.")
     algo: str = _param("sgcrl", "Learner: 'sgcrl' = the contrastive critic, no reward; 'sac' = SAC on the sparse "
                                 "success reward; 'sac-her' = the same with HER's future relabelling (fig:baselines).")
-    env_steps: int = _param(2_000_000, "Environment steps to train for, all parallel envs together.")
+    env_steps: int = _param(2_000_000, "Environment steps to train for, all parallel envs together (2M is ours: "
+                                       "the paper states no budget, the release's default is 8M).")
     num_envs: int = _param(4, "Parallel environments collecting in lockstep (the release runs 4 actors).")
     actor_lag: int = _param(0, "Emulate asynchronous actors: env i collects with the policy of i mod "
                                "(actor_lag + 1) rounds ago.")
