@@ -6,7 +6,7 @@
 # always importing the real code of `sgcrl_mini` and `tasks`.
 #
 # We start with the world: the paper's *Spiral11x11* point maze. A point lives at a continuous position
-# $s = (\text{row}, \text{col})$ and moves by at most one cell per step; walls stop it, and it slides along
+# $s = (\text{row}, \text{col})$ and moves by at most one cell per axis per step; walls stop it, and it slides along
 # them. It starts in the centre, at $(5, 5)$, and the single goal is $s^* = (10, 10)$, at the far end of the
 # corridor. An episode lasts $T = 100$ steps and succeeds if the point comes within $1.0$ of $s^*$.
 

@@ -7,7 +7,7 @@
 # $$P(\Delta = k) \propto \gamma^k, \qquad k = 1, \dots, T - t,$$
 # a geometric distribution (paper, §Contrastive RL: "$\Delta \sim \textsc{Geom}(1-\gamma)$") that is
 # *truncated* at the end of the episode and renormalised. With $\gamma = 0.99$ the future state is, on
-# average, tens of steps ahead: it samples the discounted state occupancy $\rho^\pi(s_f \mid s, a)$.
+# average, tens of steps ahead: it samples the empirical discounted state occupancy $\rho(s_f \mid s, a)$.
 
 # %% tags=["parameters"]
 import os
@@ -55,8 +55,8 @@ for s, a, f in zip(np.asarray(batch.state), np.asarray(batch.action), np.asarray
 # Every future state is a later state of the row's own episode:
 stored = episodes.observations.astype(np.float32)
 for s, f in zip(np.asarray(batch.state), np.asarray(batch.future_state)):
-    e, t = np.argwhere(np.all(stored == s, axis=-1))[0]
-    assert any(np.array_equal(f, x) for x in stored[e, t + 1:])
+    places = np.argwhere(np.all(stored == s, axis=-1))  # (episode, t): every episode starts at (5, 5)
+    assert any(np.array_equal(f, x) for e, t in places for x in stored[e, t + 1:])
 
 # %% [markdown]
 # ## The offsets follow the truncated geometric
@@ -87,8 +87,9 @@ assert pmf[-1] / pmf[0] > 0.9  # with 10 steps left the distribution is almost f
 # decays. The goal is never the current state ($\Delta \geq 1$) and never leaves the episode.
 #
 # ## Exercises
-# 1. Sample 100,000 rows from the buffer and plot the histogram of `future_t - t`. Why is it not the
-#    geometric distribution of the first plot? (Hint: $t$ is uniform, so the horizon varies.)
+# 1. Draw 100,000 offsets as a batch row does, for $t$ uniform in $0, \dots, T - 1$
+#    (`sm.future_offsets(key, T - t, 0.99)`), and plot their histogram. Why is it not the geometric
+#    distribution of the first plot? (Hint: the horizon $T - t$ varies.)
 # 2. What mean $\Delta$ does $\gamma = 0.9$ give? How would that change what the critic can learn about a
 #    54-cell corridor?
 # 3. Why would a batch of 256 *consecutive* transitions of one episode be a poor batch for a contrastive loss?

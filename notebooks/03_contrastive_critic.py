@@ -16,8 +16,9 @@
 # a LogSumExp regulariser (Eq. `eq:critic-loss`):
 # $$\mathcal{L} = \frac{1}{B}\sum_i \Big[-L_{ii} + \underbrace{\log \textstyle\sum_j e^{L_{ij}}}_{\mathrm{LSE}_i}
 #   + 0.01\, \mathrm{LSE}_i^2\Big].$$
-# At its optimum $\phi(s,a)^\top\psi(g) = \log \frac{p^\pi(g \mid s, a)}{p(g)} + c(s, a)$: a (log) Q-value
-# for reaching $g$, learned from data alone (paper, §Contrastive RL). The offset $c(s, a)$ is the same for
+# At its optimum $\phi(s,a)^\top\psi(g) = \log \frac{\rho(g \mid s, a)}{\rho(g)} + c(s, a)$, the paper's
+# $\log Q(s, a, g) - \log \rho(g)$ (§Contrastive RL) up to an offset: a (log) Q-value for reaching $g$, learned
+# from data alone. The offset $c(s, a)$ is the same for
 # every goal of a row, so the softmax over the row cannot see it; only the weak regulariser pulls it toward 0.
 
 # %% tags=["parameters"]
@@ -190,9 +191,10 @@ def goal_map(critic_params, s):
     """max_a f(s, a, g) for g at every free cell centre, over 16 unit actions. (11, 11), NaN on walls."""
     angles = np.linspace(0, 2 * np.pi, 16, endpoint=False)
     actions = np.stack([np.cos(angles), np.sin(angles)], 1)
-    sa_repr = sm.mlp(critic_params["sa_encoder"], jnp.asarray(np.c_[np.tile(s, (16, 1)), actions], jnp.float32))
+    sa_repr = sm.sa_representation(critic_params, jnp.asarray(np.tile(s, (16, 1)), jnp.float32),
+                                   jnp.asarray(actions, jnp.float32))
     cells = tasks.free_cells(spiral.walls)
-    g_repr = sm.mlp(critic_params["g_encoder"], jnp.asarray(cells + 0.5, jnp.float32))
+    g_repr = sm.goal_representation(critic_params, jnp.asarray(cells + 0.5, jnp.float32))
     values = np.full(spiral.walls.shape, np.nan)
     values[tuple(cells.T)] = np.asarray(jnp.max(sa_repr @ g_repr.T, axis=0))
     return values
@@ -218,7 +220,7 @@ assert not start_visited[10, 10]
 # %% [markdown]
 # ## Exercises
 # 1. Remove the regulariser (`dataclasses.replace(config, logsumexp_coef=0.0)`): what happens to
-#    the mean logsumexp (`metrics["logsumexp"]`) during training, and to the stripes?
+#    the mean squared logsumexp, $\mathrm{LSE}^2$ (`metrics["logsumexp"]`), during training, and to the stripes?
 # 2. Train the `monolithic` critic (`critic="monolithic"`) on the same data. How many forward rows does one
 #    loss evaluation need for $B = 64$, and why?
 # 3. Seen from $(3.5, 5.5)$, are the cells $(1, 5)$ and $(5, 5)$, behind a wall, scored lower than $(3, 3)$ and

@@ -1,16 +1,17 @@
 # %% [markdown]
 # # 7. Why the agent explores: the goal-similarity picture
 #
-# The paper admits that "we lack a clear theoretical understanding of why this approach is so effective".
+# The paper admits that "we lack a clear theoretical understanding of why it works so effectively".
 # Bastankhah, Liu, Arumugam, Griffiths and Eysenbach ("Demystifying the Mechanisms Behind Emergent Exploration in
-# Goal-conditioned RL", ICLR 2026, arXiv 2510.14129) propose one. The actor maximises
-# $f(s, a, s^*) = \phi(s, a)^\top \psi(s^*)$, so it climbs an *implicit reward*: how similar the critic finds a
+# Goal-conditioned RL", ICLR 2026, arXiv 2510.14129) propose one. The actor, commanded with $s^*$,
+# climbs $f(s, a, s^*) = \phi(s, a)^\top \psi(s^*)$ (the paper trains it on other goals and it generalises to
+# $s^*$; the default preset trains it on $s^*$ itself), an *implicit reward*: how similar the critic finds a
 # state to the goal. Contrastive learning pushes the representations of states that failing episodes visit
 # *away* from $\psi(s^*)$ — they are never followed by $s^*$ — so the visited region grows less attractive than the
 # unvisited frontier, and the agent is pushed outward until it finds the goal, after which it exploits.
 #
 # This notebook tests that hypothesis on the paper's spiral maze with the real algorithm, read from saved
-# results (no training here). Every run of `sgcrl-mini train` on a maze logs, at every evaluation, the **goal
+# results (no training here). Every SGCRL run of `sgcrl-mini train` on a maze logs, at every evaluation, the **goal
 # similarity map**: for each free cell $c$, $f(c, \pi(c, s^*), s^*)$ with the greedy action commanded with $s^*$
 # (`similarity.jsonl`; `sgcrl-mini plot RUN` draws it). The record read here holds two seeds of one real
 # ten-seed run of the default preset as it was before 2026-12-21, with the paper's unbounded critic and 64-64 networks,
