@@ -6,6 +6,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 from test_sgcrl import critic_loss_before_and_after, random_batch, small_config
 
@@ -91,6 +92,16 @@ def test_all_options_off_give_one_updates_losses_and_gradients_bit_for_bit():
     ours = jax.grad(lambda p: sm.critic_loss(p, batch, config)[0])(state.critic_params)
     for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(jax.grad(reference_critic_loss)(critic, batch, config))):
         assert np.array_equal(a, b)
+    # The update's new policy is one step of the paper's Adam (3e-4, eps 1e-7) on the released actor loss's
+    # gradient, reparameterised through the sampled action: a stop_gradient on it would leave the loss as is.
+    new_state, _ = sm.update(state, batch, KEY, config)
+    adam = optax.adam(3e-4, eps=1e-7)
+    steps, _ = adam.update(jax.grad(reference_actor_loss)(policy, critic, batch, KEY), adam.init(policy))
+    expected = optax.apply_updates(policy, steps)
+    assert jax.tree.structure(new_state.policy_params) == jax.tree.structure(expected)
+    for a, b in zip(jax.tree.leaves(new_state.policy_params), jax.tree.leaves(expected)):
+        assert np.allclose(a, b, rtol=0, atol=1e-7)
+    assert not np.allclose(jax.tree.leaves(new_state.policy_params)[0], jax.tree.leaves(policy)[0], atol=1e-5)
 
 
 # -------------------------------------------------------------------------------------------- repr_norm

@@ -121,12 +121,16 @@ def stop_after_eight_rounds(config, run_dir):
     assert not part["finished"] and part["env_steps"] == 8 * 200
 
 
-@pytest.mark.parametrize("overrides", [{"actor_lag": 0}, {"actor_lag": 3}, {"algo": "sac-her"}])
+@pytest.mark.parametrize("overrides", [{"actor_lag": 0}, {"actor_lag": 3}, {"algo": "sac-her"},
+                                       {"updates_per_env_step": 0.1}])
 def test_resume_in_process_matches_an_uninterrupted_run(tmp_path, overrides):
     config = open_config(**overrides)
     whole = training.train(config, tmp_path / "whole")
     stop_after_eight_rounds(config, tmp_path / "part")
-    assert json.loads((tmp_path / "part" / "checkpoint.json").read_text())["stored_episodes"] == 8 * 4
+    checkpoint = json.loads((tmp_path / "part" / "checkpoint.json").read_text())
+    assert checkpoint["stored_episodes"] == 8 * 4
+    if "updates_per_env_step" in overrides:  # 20 updates a round, fused 50 at a time: some are owed at the stop
+        assert checkpoint["counters"]["update_debt"] > 0
     resumed = training.train(config, tmp_path / "part", resume=True)
     assert resumed["finished"] and resumed["final_metrics"] == whole["final_metrics"]
     assert rows_without_time(tmp_path / "part") == rows_without_time(tmp_path / "whole")
@@ -214,6 +218,15 @@ def test_a_checkpoint_from_another_network_size_is_refused(finished_run):
     before = snapshot(finished_run)
     assert_refused(cli("--out", str(finished_run), "--resume", "--steps", "20000"), finished_run, before,
                    "another config")
+
+
+def test_a_checkpoint_from_another_config_of_the_same_shapes_is_refused(finished_run):
+    config = json.loads((finished_run / "config.json").read_text())
+    config["gamma"] = 0.9
+    (finished_run / "config.json").write_text(json.dumps(config))
+    before = snapshot(finished_run)
+    assert_refused(cli("--out", str(finished_run), "--resume", "--steps", "20000"), finished_run, before,
+                   "gamma differ")
 
 
 def test_resume_with_a_budget_below_the_steps_done_is_refused(finished_run):

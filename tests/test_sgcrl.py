@@ -44,9 +44,9 @@ def test_future_offsets_follow_the_truncated_renormalised_geometric(horizon):
     assert deltas.mean() == pytest.approx(np.sum(support * pmf), rel=0.01)
 
 
-def make_buffer(num_episodes=50, episode_length=10):
+def make_buffer(num_episodes=50, episode_length=10, capacity=None):
     """Episodes whose observation k of episode e is (e, k), so a sampled row says where it came from."""
-    buffer = sm.init_buffer(num_episodes, episode_length, 2, 2)
+    buffer = sm.init_buffer(capacity or num_episodes, episode_length, 2, 2)
     e, k = np.meshgrid(np.arange(num_episodes), np.arange(episode_length + 1), indexing="ij")
     observations = np.stack([e, k], -1).astype(np.float32)
     actions = np.stack([e[:, :-1], k[:, :-1]], -1).astype(np.float32)
@@ -61,6 +61,19 @@ def test_sampled_rows_pair_each_state_with_a_strictly_later_state_of_the_same_ep
     assert np.array_equal(state, action)  # a_t is stored with s_t
     assert np.all(future[:, 1] > state[:, 1]) and np.all(future[:, 1] <= 10)
     assert len(np.unique(state[:, 0])) == 50  # rows come from independently drawn episodes
+
+
+def test_rows_come_from_stored_episodes_only_and_their_futures_from_the_truncated_geometric():
+    """A buffer with room for 50 holds 20 episodes: no row may come from an empty slot. From t = 0 of a
+    10-step episode, s_{t+k} is drawn with probability γ^k / Σ_{j=1..10} γ^j, k = 1..10 (s_10 about 0.096)."""
+    buffer = make_buffer(20, capacity=50)
+    state = np.asarray(sm.sample_batch(buffer, KEY, 4096, 0.99).state)
+    assert len(np.unique(state[:, 0])) == 20
+    assert np.mean(state[:, 0] == 0) < 0.08  # 1/20 of the rows: an empty slot's zeros would read as episode 0
+    n, gamma = 20_000, 0.99
+    future = np.asarray(sm.sample_batch(buffer, KEY, n, gamma, jnp.zeros(n, int), jnp.zeros(n, int)).future_state)
+    pmf = gamma ** np.arange(1, 11) / np.sum(gamma ** np.arange(1, 11))
+    assert np.abs(np.bincount(future[:, 1].astype(int), minlength=11)[1:] / n - pmf).max() < 0.01
 
 
 def test_rows_can_be_fixed_to_given_episodes_and_times():
@@ -386,16 +399,20 @@ def test_one_gradient_of_both_losses_is_each_losss_own_gradient(entropy):
     assert not np.allclose(updated.critic_params["g_encoder"][0]["w"], state.critic_params["g_encoder"][0]["w"])
 
 
-def test_actor_gradient_reaches_only_the_policy_and_entropy_off_means_alpha_zero():
+def test_entropy_off_means_alpha_zero_and_adaptive_alpha_weighs_the_log_probability_by_exp_log_alpha():
     config = small_config()
     state = sm.init_train_state(KEY, config, 2, 2)
     batch = random_batch()
     new_state, metrics = sm.update(state, batch, KEY, config)
     assert float(metrics["alpha"]) == 0.0
     assert float(new_state.log_alpha) == float(state.log_alpha)
-    # The actor was scored by the pre-update critic: recomputing its loss with the old critic agrees.
-    loss, _ = sm.actor_loss(state.policy_params, state.critic_params, state.log_alpha, batch, KEY, config)
-    assert float(metrics["actor_loss"]) == pytest.approx(float(loss), rel=1e-5)
+    # With α = 0.25 the two losses differ by α · mean log π = -0.25 · entropy, on the same sampled actions.
+    log_alpha = jnp.log(jnp.float32(0.25))
+    off, _ = sm.actor_loss(state.policy_params, state.critic_params, log_alpha, batch, KEY, config)
+    adaptive, metrics = sm.actor_loss(state.policy_params, state.critic_params, log_alpha, batch, KEY,
+                                      small_config(entropy="adaptive"))
+    assert abs(float(metrics["entropy"])) > 0.1
+    assert float(adaptive - off) == pytest.approx(-0.25 * float(metrics["entropy"]), rel=1e-4)
 
 
 @pytest.mark.parametrize("std_bias,direction", [(0.5, -1), (-5.0, +1)])
