@@ -26,7 +26,7 @@ def test_version_prints_the_installed_version():
 def test_help_lists_the_commands():
     result = sgcrl_mini("--help")
     assert result.returncode == 0
-    assert "train" in result.stdout and "tasks" in result.stdout
+    assert all(command in result.stdout for command in ("tasks", "train", "ablate", "plot", "eval"))
 
 
 def test_train_help_documents_every_config_field_with_its_values_from_config():
@@ -162,7 +162,9 @@ def test_train_writes_a_complete_run_directory_and_force_replaces_it(tmp_path):
     for key in ("task", "seed", "env_steps", "episodes", "updates", "wall_s", "first_success_episode",
                 "final_eval_success", "best_eval_success", "cells_visited"):
         assert key in summary
-    assert summary["env_steps"] == 1600 and summary["episodes"] == 32 and summary["updates"] > 0
+    assert summary["env_steps"] == 1600 and summary["episodes"] == 32
+    # 0.25 updates per env step from the last warm-up round on: (1600 - 200) x 0.25
+    assert summary["updates"] == 350
     assert set(summary["time_fractions"]) == {"collect", "update", "evaluate", "log"}
     assert 0.9 <= sum(summary["time_fractions"].values()) <= 1.001  # the timed parts are (almost) all of it
     if sys.platform == "linux":  # a process holding JAX and XLA: hundreds of MiB, not bytes or GiB
