@@ -144,6 +144,25 @@ def test_first_success_means_reaching_s_star_even_when_goals_are_sampled():
     assert envs.reached_single_goal(np.array([[10.0, 9.5], [5.0, 5.0]])).tolist() == [True, False]
 
 
+def test_the_loop_counts_the_first_episode_that_reached_s_star_not_its_sampled_goal(tmp_path):
+    """Episodes 1 and 3 reach their sampled goals, episode 4 reaches s*: the first success is episode 4
+    (1-based), and the success rate counts the commanded goals (2 of 4); episodes.csv has both columns."""
+    import sgcrl_mini as sm
+    import training
+
+    config = sm.make_config("default", task="open", explore="multi", num_envs=4, hidden=(16, 16))
+    run = training.SeedRun(config, tmp_path / "run", resume=False)
+    observations = np.full((4, 51, 2), 0.5, np.float32)
+    run.record_round(sm.Episodes(observations, np.zeros((4, 50, 2), np.float32), np.zeros((4, 2), np.float32),
+                                 np.array([1, 0, 1, 0], bool), np.array([0, 0, 0, 1], bool), np.zeros(4)))
+    assert run.counters.first_success_episode == 4 and run.counters.episodes == 4
+    assert run.counters.window_successes == 2 and run.counters.env_steps == 200
+    run.logs.episodes_file.flush()
+    rows = (tmp_path / "run" / "episodes.csv").read_text().splitlines()[1:]
+    assert [row.split(",")[:4] for row in rows] == [["1", "50", "1", "0"], ["2", "100", "0", "0"],
+                                                    ["3", "150", "1", "0"], ["4", "200", "0", "1"]]
+
+
 def reference_step(walls, state, action):
     """SPEC §1.3 written out in plain float64 Python, one env: 10 substeps, axis 0 then axis 1, a move kept only
     if the new point is inside [0, H] x [0, W] and not in a wall cell."""
