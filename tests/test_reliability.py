@@ -7,6 +7,7 @@ import signal
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -134,6 +135,25 @@ def test_resume_in_process_matches_an_uninterrupted_run(tmp_path, overrides):
     resumed = training.train(config, tmp_path / "part", resume=True)
     assert resumed["finished"] and resumed["final_metrics"] == whole["final_metrics"]
     assert rows_without_time(tmp_path / "part") == rows_without_time(tmp_path / "whole")
+
+
+def test_with_actor_lag_each_round_collects_with_the_newest_policy_and_the_previous_rounds(tmp_path, monkeypatch):
+    """actor_lag 2: env i collects with the policy of i mod 3 rounds ago, so round r's policies are
+    (its newest, round r-1's newest, round r-1's second); the newest changes every round."""
+    seen = []
+    collect_round = training.collect_round
+
+    def record(envs, mode, multi_goal, policies=(), *args, **kwargs):
+        if mode == "sample":
+            seen.append([np.asarray(jax.tree.leaves(p)[0]) for p in policies])
+        return collect_round(envs, mode, multi_goal, policies, *args, **kwargs)
+
+    monkeypatch.setattr(training, "collect_round", record)
+    training.train(open_config(actor_lag=2, env_steps=2000), tmp_path)
+    assert len(seen) == 8 and all(len(policies) == 3 for policies in seen)
+    for before, now in zip(seen, seen[1:]):
+        assert not np.array_equal(now[0], before[0])
+        assert np.array_equal(now[1], before[0]) and np.array_equal(now[2], before[1])
 
 
 def test_resume_cuts_every_log_back_to_the_rows_its_checkpoint_counts(tmp_path):
