@@ -480,9 +480,19 @@ def test_updates_on_one_batch_drive_the_critic_loss_down():
 def test_fused_train_steps_run_k_updates_on_sampled_batches():
     config = small_config()
     state = sm.init_train_state(KEY, config, 2, 2)
-    new_state, metrics = sm.train_steps(state, make_buffer(), KEY, config, 5)
+    losses = []
+
+    def recorded_step(*args):  # SGCRL's step, its critic loss seen at each of the five updates
+        state, metrics = sm.sgcrl_step(*args)
+        jax.debug.callback(lambda loss: losses.append(float(loss)), metrics["critic_loss"], ordered=True)
+        return state, metrics
+
+    new_state, metrics = sm.train_steps(state, make_buffer(), KEY, config, 5, recorded_step)
     assert int(new_state.critic_opt_state[0].count) == 5
     assert set(metrics) >= {"critic_loss", "categorical_accuracy", "actor_loss", "entropy"}
+    # The metrics are the mean over the five updates, each on its own batch: not the last update's.
+    assert len(losses) == 5 and len(set(losses)) == 5
+    assert float(metrics["critic_loss"]) == pytest.approx(np.mean(losses), rel=1e-6)
 
 
 # -------------------------------------------------------------------------------------------- config, files
