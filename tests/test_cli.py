@@ -94,6 +94,9 @@ def test_tasks_table_shows_the_spiral_and_its_single_goal():
     (["train", "--steps", "20000"], "name the TASK to train on: spiral, impossible"),
     (["ablate", "--explore", "multi", "--steps", "5000"], "--steps (5,000) is below --warmup-steps (14,000)"),
     (["eval", "runs/none", "--perturb", "both"], "--perturb must be one of static, dynamic, all; got 'both'"),
+    (["train", "--resume"], "--resume needs --out DIR"),
+    (["train", "--out", "run", "--resume", "--preset", "paper"], "--preset cannot be combined with --resume"),
+    (["train", "--out", "run", "--resume"], "no checkpoint to resume in run"),
 ])
 def test_bad_input_gets_one_line_and_exit_code_2(args, message, tmp_path):
     result = sgcrl_mini(*args, cwd=tmp_path)
@@ -127,6 +130,16 @@ def test_eval_perturb_all_tests_each_perturbed_count_against_the_unperturbed_one
         p = analysis.fisher_exact(counts[kind], 10, counts[None], 10)
         assert line.endswith(f", perturbation {kind}, p = {p:.2g} against unperturbed")
     assert lines[2].endswith("p = 0.0055 against unperturbed")  # 2/10 against 9/10, not against 7/10 (0.07)
+
+
+def test_resuming_a_group_with_other_seeds_is_refused_and_loses_nothing(tmp_path):
+    group = tmp_path / "group"
+    group.mkdir()
+    (group / "group.json").write_text('{"seeds": [0, 1], "groups": [[0, 1]]}')
+    for args in (["--seeds", "0-2"], ["--group-size", "1"]):
+        result = sgcrl_mini("train", "--out", str(group), "--resume", *args)
+        assert result.returncode == 2 and "drop --seeds and --group-size" in result.stderr, result.stderr
+    assert [p.name for p in group.iterdir()] == ["group.json"]
 
 
 def test_an_existing_run_directory_is_not_overwritten(tmp_path):

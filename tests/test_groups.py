@@ -253,4 +253,14 @@ def test_the_seed_axis_is_sharded_over_several_devices(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(ROOT), "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
     result = subprocess.run([sys.executable, "-c", script, str(tmp_path)], capture_output=True, text=True, env=env)
     assert result.returncode == 0, result.stderr
-    assert np.isfinite(rows(tmp_path / "a")[-1]["train/critic_loss"])
+    # The same group on this process's one device: the same episodes and the same updates up to rounding.
+    config = sm.make_config("default", task="open", env_steps=1200, num_envs=4, hidden=(16, 16), batch_size=8,
+                            warmup_steps=400, eval_every=400, eval_episodes=2)
+    training.train_group([dataclasses.replace(config, seed=i) for i in (0, 1)], [tmp_path / "c", tmp_path / "d"])
+    for sharded, single in (("a", "c"), ("b", "d")):
+        warmup = (tmp_path / single / "episodes.csv").read_text().splitlines()[:9]
+        assert (tmp_path / sharded / "episodes.csv").read_text().splitlines()[:9] == warmup
+        first, reference = rows(tmp_path / sharded)[1], rows(tmp_path / single)[1]
+        assert first["updates"] == reference["updates"] == 150
+        for key in ("train/critic_loss", "train/actor_loss", "train/categorical_accuracy"):
+            assert first[key] == pytest.approx(reference[key], rel=1e-3, abs=1e-4), (sharded, key)
