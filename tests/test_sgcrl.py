@@ -159,6 +159,20 @@ def test_training_commands_s_star_in_every_episode_unless_explore_multi_and_eval
     assert on_s_star.all() if not multi else not on_s_star[8:].any()
 
 
+def test_evaluation_metrics_read_where_each_episode_ended_not_where_it_began():
+    """Two spiral episodes from the start (54 cells from s*): one ends at s*'s cell, one back at the start."""
+    import tasks
+
+    spiral = tasks.get_task("spiral")
+    path = np.linspace([5.5, 5.5], [10.2, 10.2], 101)
+    observations = np.stack([path, path[::-1]]).astype(np.float32)
+    observations[1, 0] = observations[0, 0]
+    episodes = sm.Episodes(observations, np.zeros((2, 100, 2)), np.full((2, 2), 10.0), np.array([True, False]),
+                           np.array([True, False]), np.array([0.3, 7.0]))
+    metrics = sm.eval_metrics(spiral, spiral.make_envs(2, 0), episodes)
+    assert metrics == {"eval/success": 0.5, "eval/min_distance": 3.65, "eval/final_goal_distance_cells": 27.0}
+
+
 def test_an_evaluation_round_acts_greedily_on_s_star():
     import tasks
 
