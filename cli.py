@@ -299,8 +299,10 @@ def execute_plan(plan: dict, config, out: Path, workers: int, backend: str,
     except (ValueError, FileExistsError) as error:
         fail(str(error))
     done = len(plan["seeds"]) - sum(len(job.configs) for job in jobs)
-    where = (f"{len(jobs)} group(s) of at most {max(map(len, plan['groups']))} seeds on "
-             f"{min(workers, len(jobs)) if backend == 'local' else workers} {backend} worker(s)")
+    in_process = backend == "local" and (workers == 1 or len(jobs) <= 1)  # one group after another
+    used = min(workers, len(jobs)) if backend == "local" else workers
+    where = (f"{len(jobs)} group(s) of at most {max(map(len, plan['groups']))} seeds "
+             + ("in this process" if in_process else f"on {used} {backend} worker(s)"))
     console.print(f"[bold]sgcrl-mini[/] {label}[cyan]{config.task}[/], seeds {launch.seeds_label(plan['seeds'])}: "
                   f"{where}" + (f", {done} finished already" if done else "") + f" -> {out}")
     display = Display(config.env_steps, plan["seeds"], tasks.get_task(config.task),
@@ -308,7 +310,7 @@ def execute_plan(plan: dict, config, out: Path, workers: int, backend: str,
     stop = {"requested": False}
     try:
         with stop_on_ctrl_c(display, stop), display.live():
-            if backend == "local" and (workers == 1 or len(jobs) <= 1):  # one group after another, in this process
+            if in_process:
                 for job in jobs:
                     if not stop["requested"]:
                         launch.run_job(job, on_progress=display.update, should_stop=lambda: stop["requested"])

@@ -109,6 +109,7 @@ def reference(tmp_path_factory):
     out = tmp_path_factory.mktemp("groups") / "ref"
     result = cli("--seeds", "0-3", "--group-size", "2", "--jobs", "1", "--out", str(out), *TINY)
     assert result.returncode == 0, result.stderr
+    assert "2 group(s) of at most 2 seeds in this process" in result.stdout
     return out
 
 
@@ -125,6 +126,7 @@ def test_a_group_directory_holds_an_ordinary_run_directory_per_seed(reference):
 def test_worker_processes_give_the_numbers_of_one_process(tmp_path, reference):
     result = cli("--seeds", "0-3", "--group-size", "2", "--jobs", "2", "--out", str(tmp_path / "two"), *TINY)
     assert result.returncode == 0, result.stderr
+    assert "2 group(s) of at most 2 seeds on 2 local worker(s)" in result.stdout
     assert_same_seeds(tmp_path / "two", reference, range(4))
 
 
