@@ -22,7 +22,7 @@ from config import CHOICES, applicable
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
-# The axes an ablation can vary, each with the values a run can take (config.CHOICES; SPEC §4-§6; paper figs.
+# The axes an ablation can vary, each with the values a run can take (config.CHOICES; paper figs.
 # monolithic, envs, ablations, baselines).
 AXES: dict[str, tuple[str, ...]] = {
     **{axis: CHOICES[axis] for axis in ("critic", "explore", "actor_goals", "entropy", "algo")},

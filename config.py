@@ -39,7 +39,8 @@ SGCRL_OPTIONS_OFF = {"repr_norm": False, "layer_norm": "none", "energy": "dot", 
 
 @dataclass(frozen=True)
 class Config:
-    """Everything that defines a run. The defaults are the paper's (``tab:hyperparameters``, SPEC §3-§5)."""
+    """Everything that defines a run. The defaults are the paper's (``tab:hyperparameters``; the release's where
+    the table is silent)."""
 
     task: str = _param("spiral", "Task name (see `sgcrl-mini tasks`).")
     seed: int = _param(0, "Seed of everything: network init, sampling, environment noise.")
@@ -201,7 +202,7 @@ class Config:
 # actor trained on s* alone (the analysis of Bastankhah et al. 2026) and SAC's entropy target -dim(A) = -2
 # (Haarnoja et al. 2018) for the adaptive α. With those, the paper's 256-256 networks met the same rule by 2M
 # env steps (8 of seeds 0-9 by 0.61M, 7 of 100-109 by 0.79M; section 9, the ladder), four to six times sooner.
-# The release's actors stayed random for 13.8k transitions on the spiral (SPEC §3.4), not the table's 10k: a
+# The release's actors stayed random for 13.8k transitions on the spiral (by its published logs), not the table's 10k: a
 # 14k warm-up met the same rule again, 9 and 9 by 0.61M (section 9, "The release's warm-up").
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},

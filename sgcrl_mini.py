@@ -35,7 +35,7 @@ import tasks
 from config import PRESETS, Config, make_config  # noqa: F401  (sgcrl_mini.Config, .make_config, .PRESETS)
 
 # ==============================================================================================================
-# 2. The episode buffer and geometric future goals (SPEC §3)
+# 2. The episode buffer and geometric future goals
 
 
 class EpisodeBuffer(NamedTuple):
@@ -102,7 +102,7 @@ def restore_buffer(stored: EpisodeBuffer, empty: EpisodeBuffer) -> EpisodeBuffer
 
 def future_offsets(key: jax.Array, horizon: jax.Array, gamma: float) -> jax.Array:
     """Δ in {1, ..., horizon} with P(Δ = k) ∝ γ^k: strictly future, truncated at the episode end and
-    renormalised (SPEC §3.2, §8 item 5). Inverse CDF of F(k) = (1 - γ^k) / (1 - γ^horizon). Same shape as
+    renormalised, as the release's sampler. Inverse CDF of F(k) = (1 - γ^k) / (1 - γ^horizon). Same shape as
     ``horizon``."""
     u = jax.random.uniform(key, horizon.shape)
     total = 1.0 - gamma ** horizon.astype(jnp.float32)
@@ -112,7 +112,7 @@ def future_offsets(key: jax.Array, horizon: jax.Array, gamma: float) -> jax.Arra
 
 def sample_batch(buffer: EpisodeBuffer, key: jax.Array, batch_size: int, gamma: float,
                  episode: jax.Array | None = None, t: jax.Array | None = None) -> Batch:
-    """B rows (s_t, a_t, s_{t+Δ}), each from an independently drawn episode (SPEC §3.3 item 4), so that the
+    """B rows (s_t, a_t, s_{t+Δ}), each from an independently drawn episode, so that the
     other rows' future states are negatives drawn from the marginal over future states. ``episode`` and ``t``,
     both (B,), fix the rows' episodes and times instead of drawing them; Δ is always drawn."""
     key_episode, key_time, key_offset = jax.random.split(key, 3)
@@ -130,7 +130,7 @@ def sample_batch(buffer: EpisodeBuffer, key: jax.Array, batch_size: int, gamma: 
 
 
 # ==============================================================================================================
-# 3. Networks: plain JAX MLPs (SPEC §4)
+# 3. Networks: plain JAX MLPs
 
 Params = dict[str, Any]
 
@@ -309,7 +309,7 @@ def critic_value(params: Params, state, action, goal, energy: str = "dot", goal_
 
 def init_policy(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -> Params:
     """π(a | s, g): a torso on concat(s, g), activated after every hidden layer, then a tanh-Gaussian head;
-    LeCun-uniform weights, zero biases (SPEC §4)."""
+    LeCun-uniform weights, zero biases (the release's)."""
     key_torso, key_mean, key_std = jax.random.split(key, 3)
     width = config.hidden[0] if config.blocks > 0 else config.hidden[-1]
     return {
@@ -339,7 +339,7 @@ def sample_action(params: Params, state, goal, key) -> tuple[jax.Array, jax.Arra
 
 
 def greedy_action(params: Params, state, goal) -> jax.Array:
-    """The evaluation action: the mode tanh(mean) (SPEC §4)."""
+    """The evaluation action: the mode tanh(mean)."""
     return jnp.tanh(policy_gaussian(params, state, goal)[0])
 
 
@@ -370,7 +370,7 @@ INFONCE_AXES = {"forward": (1,), "backward": (0,), "symmetric": (1, 0)}
 
 
 def critic_loss(critic_params: Params, batch: Batch, config: Config) -> tuple[jax.Array, dict]:
-    """mean_i [ -L_ii + LSE_i + 0.01·LSE_i² ] with LSE_i = logsumexp_j L_ij over goals (SPEC §5); or with LSE over
+    """mean_i [ -L_ii + LSE_i + 0.01·LSE_i² ] with LSE_i = logsumexp_j L_ij over goals, as released; or with LSE over
     the other axis, or the mean of both losses, as ``config.infonce`` says."""
     logits = critic_logits(critic_params, batch.state, batch.action, batch.future_state, config.energy)  # (B, B)
     logsumexps = [jax.nn.logsumexp(logits, axis=axis) for axis in INFONCE_AXES[config.infonce]]  # (B,) each
@@ -434,7 +434,7 @@ def policy_metrics(policy_params: Params, states, goals, log_prob) -> dict:
 
 
 def alpha_loss(log_alpha: jax.Array, entropy: jax.Array, target_entropy: float) -> jax.Array:
-    """α·(H - target): α shrinks while the entropy H is above target (adaptive option, SPEC §5)."""
+    """α·(H - target): α shrinks while the entropy H is above target (the adaptive option)."""
     return jnp.exp(log_alpha) * jax.lax.stop_gradient(entropy - target_entropy)
 
 
@@ -528,7 +528,7 @@ def train_steps(state: TrainState, buffer: EpisodeBuffer, key: jax.Array, config
 
     episode_length = buffer.actions.shape[1]
     key, key_episode, key_shift = jax.random.split(key, 3)
-    # batches="episodes": the release's transposed episode batches (SPEC §3.3). The call draws B episodes, each
+    # batches="episodes": the release's transposed episode batches. The call draws B episodes, each
     # at a random shift, and its updates walk through consecutive time steps of those same B episodes.
     episode = jax.random.randint(key_episode, (config.batch_size,), 0, buffer.size)
     shift = jax.random.randint(key_shift, (config.batch_size,), 0, episode_length)
@@ -597,7 +597,7 @@ def collect_episodes(envs: tasks.Envs, act: Callable[[np.ndarray, np.ndarray, in
 
 
 def eval_metrics(task: tasks.Task, envs: tasks.Envs, episodes: Episodes) -> dict:
-    """Success of evaluation episodes on s*, their closest approach, and where they ended (SPEC §6.1)."""
+    """Success of evaluation episodes on s*, their closest approach, and where they ended."""
     final_cells = envs.cells(episodes.observations[:, -1])
     return {
         "eval/success": float(episodes.success.mean()),
@@ -607,7 +607,7 @@ def eval_metrics(task: tasks.Task, envs: tasks.Envs, episodes: Episodes) -> dict
 
 
 def evaluate(policy_params: Params, task: tasks.Task, envs: tasks.Envs, **rollout) -> tuple[dict, np.ndarray]:
-    """Success of one deterministic policy tanh(mean), commanded with s* (SPEC §6.1, §8 item 11), stepped from
+    """Success of one deterministic policy tanh(mean), commanded with s*, stepped from
     Python; ``rollout`` (perturbations, frames) goes to ``collect_episodes``. Returns the metrics and the
     states of the first episode, (T + 1, obs_dim). The training loop evaluates a group with
     ``collect_round(..., 'greedy')``, which gives the same episodes."""

@@ -1,4 +1,4 @@
-"""The worlds SGCRL explores: point mazes (SPEC §1).
+"""The worlds SGCRL explores: point mazes.
 
 A point maze is a 2-D point in continuous cell units, ``state = (row, col)``, moving through a grid of walls
 (``walls[row, col] == 1``). It is the "point_Spiral11x11" environment of the paper's Fig. `fig:envs`.
@@ -7,7 +7,7 @@ Every maze here is *vectorised*: one :class:`PointMaze` steps ``num_envs`` indep
 seeded through one ``np.random.Generator`` (no global RNG). The wall-sliding substeps are one jitted JAX
 function, :func:`slide`, so that the training loop can also run a whole round of policy and maze inside one
 ``lax.scan`` (``training.collect_round``) with exactly the dynamics of :meth:`PointMaze.step`. The state steps
-in float64, as the release's does (SPEC §1.2): JAX computes :func:`slide` in 64 bits inside
+in float64, as the release's does: JAX computes :func:`slide` in 64 bits inside
 ``jax.enable_x64``, since a saturated action lands a state exactly on a cell boundary, where float32 rounding
 would decide a wall collision differently. The
 observation of the agent is the state alone; the goal is handed to the policy separately, and the critic never
@@ -16,11 +16,11 @@ sees the commanded goal.
 Facts this module implements (each has a test in ``tests/test_tasks.py``):
 
 * 10 substeps of ``dt = 0.1`` per step; in each substep axis 0 then axis 1 moves by ``0.1 * action``, and a
-  move is accepted only if it is not blocked, which gives per-axis wall sliding (SPEC §1.3);
+  move is accepted only if it is not blocked, which gives per-axis wall sliding;
 * action noise N(0, 0.01²) per axis, then clipping to [-1, 1];
 * blocked = a coordinate below 0 or above the maze size, or the cell ``clip(floor(state))`` is a wall;
 * 100-step episodes for 11x11 mazes, 50 for the others; success = within 1.0 of the goal at any step
-  after an action (the reset state is not checked, SPEC §6.1).
+  after an action (the reset state is not checked).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ import numpy as np
 if TYPE_CHECKING:
     import jax
 
-# Layouts (SPEC §1.1): 1 = wall, indexed walls[row, col].
+# Layouts (the release's point_env.py): 1 = wall, indexed walls[row, col].
 SPIRAL11X11 = (
     "###########",
     "#..........",
@@ -76,7 +76,7 @@ U5X5 = (
     ".####",
     ".....",
 )
-# Small 4x4 (SPEC §1.1): an empty room.
+# Small 4x4: an empty room.
 SMALL4X4 = (
     "....",
     "....",
@@ -127,7 +127,7 @@ class MazeTask:
         return self.walls.size
 
     def success(self, states: np.ndarray, goals: np.ndarray) -> np.ndarray:
-        """Within ``success_radius`` of the goal (SPEC §6.1). (..., 2) -> (...) bool; NumPy or JAX arrays."""
+        """Within ``success_radius`` of the goal. (..., 2) -> (...) bool; NumPy or JAX arrays."""
         return ((states - goals) ** 2).sum(-1) < self.success_radius**2
 
     def goal_distance_cells(self) -> np.ndarray:
@@ -142,7 +142,7 @@ class MazeTask:
 
 
 def _episode_length(name: str) -> int:
-    return 100 if "11x11" in name else 50  # SPEC §1.3: env_utils.py:55-58
+    return 100 if "11x11" in name else 50  # the release's env_utils.py:55-58
 
 
 TASKS: dict[str, MazeTask | SawyerTask] = {
@@ -151,7 +151,7 @@ TASKS: dict[str, MazeTask | SawyerTask] = {
         MazeTask("spiral", SPIRAL11X11, start=(5.0, 5.0), goal=(10.0, 10.0),
                  episode_length=_episode_length("Spiral11x11"),
                  description="The paper's Spiral11x11: start in the centre, goal at the end of a 54-cell corridor."),
-        # SPEC §1.5 [OURS]: the release has no launch entry; 100 steps lets the agent reach the dead ends.
+        # Ours: the release has no launch entry; 100 steps lets the agent reach the dead ends.
         MazeTask("impossible", IMPOSSIBLE, start=(0.0, 0.0), goal=(8.5, 8.5), episode_length=100,
                  description="The goal is the centre of a walled-off cell: nothing can reach it "
                              "(paper §Impossible goals)."),
@@ -206,7 +206,7 @@ def is_blocked(states: jax.Array, walls: jax.Array) -> jax.Array:
 
 
 def slide(walls: jax.Array, states: jax.Array, actions: jax.Array) -> jax.Array:
-    """One step of SPEC §1.3 after the noise: 10 substeps of dt = 0.1; in each, axis 0 then axis 1 moves by
+    """One step of the release's dynamics after the noise: 10 substeps of dt = 0.1; in each, axis 0 then axis 1 moves by
     ``dt * action`` and the move is kept only if it is not blocked (per-axis wall sliding). (N, 2) -> (N, 2).
     Traced inside the fused rollout; :func:`jitted_slide` compiles it for :meth:`PointMaze.step`."""
     import jax.numpy as jnp
@@ -251,7 +251,7 @@ def maze_distances(walls: np.ndarray, source: tuple[int, int]) -> np.ndarray:
 
 
 class PointMaze:
-    """``num_envs`` point agents in one maze, stepped together (SPEC §1.3-§1.4).
+    """``num_envs`` point agents in one maze, stepped together.
 
     ``reset(multi_goal)`` returns ``(states, goals)``, both (N, 2) float64; ``step(actions)`` returns
     ``(states, reached)`` where ``reached[i]`` says the post-step state is within the success radius of env
@@ -271,7 +271,7 @@ class PointMaze:
         self.reset()
 
     def sample_free_states(self, n: int) -> np.ndarray:
-        """Uniform free cell plus U[0, 1)^2 inside it (SPEC §1.4). (n, 2)."""
+        """Uniform free cell plus U[0, 1)^2 inside it. (n, 2)."""
         cells = self._free[self.rng.integers(len(self._free), size=n)]
         return cells + self.rng.random((n, 2))
 
@@ -282,7 +282,7 @@ class PointMaze:
             self.goals = self.sample_free_states(self.num_envs)
             self.states = self.sample_free_states(self.num_envs)
         else:
-            # Fresh arrays every reset: never alias the task's constants (SPEC §8 item 19).
+            # Fresh arrays every reset: never alias the task's constants.
             self.goals = np.tile(self.task.single_goal, (self.num_envs, 1))
             self.states = np.tile(np.array(self.task.start, dtype=np.float64), (self.num_envs, 1))
         return self.states.copy(), self.goals.copy()
@@ -324,25 +324,25 @@ class PointMaze:
 
 
 # ==============================================================================================================
-# Sawyer manipulation tasks on Meta-World v3 (SPEC §2)
+# Sawyer manipulation tasks on Meta-World v3
 #
 # The state is [hand xyz (3), gripper opening (1), object part]; the goal has the same layout and is built by
 # hand as an "ideal" final state: the hand a little above (bin, box) or beside (peg) the object target, the
 # gripper at 0.4 (closed on the object), the object at its target. Meta-World's own observation, reward and
-# success are not used: its physics runs unchanged (SPEC §2.6 trap 1), through :func:`physics_step` and
+# success are not used: its physics runs unchanged, through :func:`physics_step` and
 # :func:`physics_reset`, which leave out only what computes them (tested bit for bit against Meta-World's own step
 # and reset, which :class:`MetaWorldSawyerEnvs` keeps as the reference).
 
 GRIPPER_GOAL = 0.4
 BOX_QUAT_GOAL = np.array([0.707, 0.0, 0.0, 0.707])  # the lid upright, mujoco order (w, x, y, z)
-BIN_GOAL = np.array([0.12, 0.70, 0.02])  # a true constant (SPEC §2.2)
+BIN_GOAL = np.array([0.12, 0.70, 0.02])  # a true constant
 # 1 cm cells of the object's xy inside the arm's reach, the unit of the exploration metric (paper fig. bins-visited).
 OBJECT_XY_LOW, OBJECT_XY_HIGH, CELL_SIZE = np.array([-0.5, 0.2]), np.array([0.5, 1.1]), 0.01
 
 
 @dataclass(frozen=True)
 class SawyerTask:
-    """A Meta-World v3 task in the paper's layout (SPEC §2.5)."""
+    """A Meta-World v3 task in the paper's layout."""
 
     name: str
     env_name: str
@@ -378,7 +378,7 @@ class SawyerTask:
         return np.concatenate(parts)
 
     def success(self, states: np.ndarray, goals: np.ndarray) -> np.ndarray:
-        """The released wrappers' success rules (SPEC §2.2-§2.4). (..., obs_dim) -> (...) bool; NumPy or JAX
+        """The released wrappers' success rules. (..., obs_dim) -> (...) bool; NumPy or JAX
         arrays (SAC's reward is computed inside the jitted update)."""
         error = states[..., 4:7] - goals[..., 4:7]
         if self.kind == "bin":
@@ -414,7 +414,7 @@ TASKS.update({task.name: task for task in SAWYER_TASKS})
 
 
 def make_metaworld_env(env_name: str, seed: int, render: bool):
-    """A Meta-World v3 env with a fresh, reproducible object and target every reset (SPEC §2.6)."""
+    """A Meta-World v3 env with a fresh, reproducible object and target every reset."""
     from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
     kwargs = {"render_mode": "rgb_array", "camera_name": "corner", "width": 240, "height": 240} if render else {}
@@ -526,7 +526,7 @@ class SawyerEnvs:
         return BIN_GOAL.copy() if self.task.kind == "bin" else np.array(env._target_pos)
 
     def sampled_object_goal(self, env, start_object: np.ndarray) -> np.ndarray:
-        """A range-of-difficulties goal: a point between the object's start and the target (SPEC §2.2-§2.4)."""
+        """A range-of-difficulties goal: a point between the object's start and the target, as released."""
         t = self.rng.uniform()
         if self.task.kind == "bin":
             bin_point = env.data.body("bin_goal").xpos.copy() + self.rng.uniform(-0.05, 0.05, 3)
@@ -568,7 +568,7 @@ class SawyerEnvs:
         return self.task.cells(states)
 
     def perturb(self, deltas: np.ndarray) -> None:
-        """Move each env's object by ``deltas[i]`` metres through its free joint, velocity zeroed (SPEC §6.2)."""
+        """Move each env's object by ``deltas[i]`` metres through its free joint, velocity zeroed."""
         for env, delta in zip(self.envs, np.asarray(deltas)):
             env._set_obj_xyz(env.data.qpos[9:12].copy() + delta)
 

@@ -5,7 +5,7 @@
 The paper explains fig. `monolithic` by representations: φ(s, a)·ψ(g) would generalise where one network
 Q(s, a, g) does not. In a training run the two critics see different data (each its own agent's episodes), so
 their logged accuracies mix the critic with the exploration it caused. Here both learn from the same fixed
-episodes, with the same batches in the same order, by the critic loss of SPEC §5 alone (the default preset:
+episodes, with the same batches in the same order, by the critic loss alone (the default preset:
 64-64 networks, d = 64, B = 32, Adam 3e-4), and are scored on held-out episodes of the same kind: the
 categorical accuracy of the B×B matrix (does row i rank its own future s_{t+Δ} first among the batch's B
 futures; chance 1/B) and the critic loss, on 100 fixed batches of held-out episodes and 100 of training ones.

@@ -1,4 +1,4 @@
-"""The Sawyer tasks on Meta-World v3 (SPEC §2): layouts, goals, success rules, seeding, perturbation, video."""
+"""The Sawyer tasks on Meta-World v3: layouts, goals, success rules, seeding, perturbation, video."""
 
 import ctypes.util
 import json

@@ -1,4 +1,4 @@
-"""The algorithm's facts (SPEC §3-§5, §9): future goals, batches, networks, losses, the update."""
+"""The algorithm's facts, from the paper and its release: future goals, batches, networks, losses, the update."""
 
 import dataclasses
 import json

@@ -1,4 +1,4 @@
-"""The point-maze facts of SPEC §1 and §9, one test each."""
+"""The point-maze facts of the paper and its release, one test each."""
 
 import numpy as np
 import pytest
@@ -164,8 +164,8 @@ def test_the_loop_counts_the_first_episode_that_reached_s_star_not_its_sampled_g
 
 
 def reference_step(walls, state, action):
-    """SPEC §1.3 written out in plain float64 Python, one env: 10 substeps, axis 0 then axis 1, a move kept only
-    if the new point is inside [0, H] x [0, W] and not in a wall cell."""
+    """The release's dynamics written out in plain float64 Python, one env: 10 substeps, axis 0 then axis 1, a
+    move kept only if the new point is inside [0, H] x [0, W] and not in a wall cell."""
     height, width = walls.shape
     state = [float(state[0]), float(state[1])]
     for _ in range(10):
@@ -180,7 +180,7 @@ def reference_step(walls, state, action):
 
 
 @pytest.mark.parametrize("task_name", ["spiral", "u-maze"])
-def test_the_maze_steps_in_float64_axis_0_then_axis_1_as_spec_says(task_name):
+def test_the_maze_steps_in_float64_axis_0_then_axis_1_as_released(task_name):
     """Saturated actions put states exactly on cell boundaries, where float32 rounding or the other axis order
     decides a collision differently: every step must match the float64 reference to 1e-12."""
     task = tasks.get_task(task_name)
