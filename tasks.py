@@ -155,7 +155,7 @@ TASKS: dict[str, MazeTask | SawyerTask] = {
         MazeTask("impossible", IMPOSSIBLE, start=(0.0, 0.0), goal=(8.5, 8.5), episode_length=100,
                  description="The goal is the centre of a walled-off cell: nothing can reach it "
                              "(paper §Impossible goals)."),
-        # The control of the impossible goal [OURS]: the same walls, start and horizon, with s* in the reachable
+        # The control of the impossible goal (ours): the same walls, start and horizon, with s* in the reachable
         # cell (6, 8), the dead end farthest from the start (34 cells) and one of the two reachable cells next to the
         # walled-off one (its centre 2.0 from the impossible goal): what exploration does when a goal in the same
         # place can be reached.
