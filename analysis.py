@@ -367,6 +367,8 @@ def plot_similarity(fig, task: tasks.MazeTask, maps: list[dict], rows: list[dict
         ax.plot(steps, series(rows, key), linestyle=style, label=label)
     ax.set_yscale("symlog", linthresh=1.0)
     ax.set(title="similarity: visited vs unvisited cells", xlabel="env steps", ylabel="f(c, π(c, s*), s*)")
+    ax.yaxis.tick_right()  # its label on the right: on the left it would sit beside the colour bar's, the same text
+    ax.yaxis.set_label_position("right")
     ax.legend(fontsize=8)
 
 

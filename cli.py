@@ -145,7 +145,7 @@ def list_tasks() -> None:
     """List the tasks: dimensions, episode length and the single goal s*."""
     table = Table(title="sgcrl-mini tasks")
     for column in ("name", "obs/goal/action dims", "T", "start", "single goal s*"):
-        table.add_column(column, no_wrap=True)
+        table.add_column(column, no_wrap=column != "single goal s*")  # the long goals wrap on a narrow screen
     for task in tasks.TASKS.values():
         dims = f"{task.obs_dim}/{task.goal_dim}/{task.action_dim}"
         table.add_row(task.name, dims, str(task.episode_length), str(task.start), str(task.goal))
@@ -277,7 +277,7 @@ def resumed_group(out: Path, preset: Optional[str], options: dict):
     plan = rundir.read_json(out / "group.json")
     saved = Config.from_json(plan["config"])
     config = kept_config(saved, {name: value for name, value in options.items() if name != "seed"})
-    check_budget(config, max(steps_done(out / f"seed{seed}") for seed in plan["seeds"]))
+    check_budget(config, min(max(steps_done(out / f"seed{seed}") for seed in plan["seeds"]), saved.env_steps))
     if config != saved:
         rundir.write_json_atomic(out / "group.json", {**plan, "config": config.to_json()})
     return plan, config
@@ -385,17 +385,17 @@ def resumed_config(out: Optional[Path], preset: Optional[str], options: dict):
     except (ValueError, TypeError) as error:
         raise ValueError(f"{out / 'config.json'} is damaged ({error})") from None
     config = kept_config(saved, options)
-    check_budget(config, steps_done(out))
+    check_budget(config, min(steps_done(out), saved.env_steps))  # a run's last round may pass its budget
     return out, config
 
 
 def kept_config(saved, options: dict):
     """The saved config of a run being resumed, with the new step budget of ``--steps`` if given. Any other
     option given on the command line must agree with the saved one."""
-    differ = [name for name, value in options.items()
+    differ = [f"{name} is {getattr(saved, name)!r} there, not {value!r}" for name, value in options.items()
               if value is not None and name != "env_steps" and getattr(saved, name) != value]
     if differ:
-        raise ValueError(f"--resume keeps the run's config, but {', '.join(differ)} differ from it")
+        raise ValueError(f"--resume keeps the run's config: {'; '.join(differ)}")
     steps = options["env_steps"]
     return dataclasses.replace(saved, env_steps=steps) if steps else saved
 

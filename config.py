@@ -54,9 +54,10 @@ class Config:
     explore: str = _param("single", "Goal of each exploration episode: 'single' = s* (SGCRL), 'multi' = sampled.")
     actor_goals: str = _param("mixed", "Actor-loss goals: 'mixed' = half future, half rolled; 'single' = s*.")
     critic: str = _param("inner", "Critic: 'inner' = φ(s,a)·ψ(g); 'monolithic' = one MLP Q(s,a,g).")
-    entropy: str = _param("off", "Entropy coefficient α: 'off' = 0 as released; 'adaptive' = target entropy 0 "
-                                 "(the paper's text); 'fixed' = 1 (log α = 0, as the release's comment reads). "
-                                 "SAC always adapts α toward entropy -dim(A).")
+    entropy: str = _param("off", "Entropy coefficient α: 'off' = 0 as released; 'adaptive' = trained toward "
+                                 "--target-entropy (the paper's text: adaptive, target 0); 'fixed' = 1 (log "
+                                 "α = 0, as the release's comment reads). SAC always adapts α toward entropy "
+                                 "-dim(A).")
     target_entropy: float = _param(0.0, "Entropy that '--entropy adaptive' steers the policy to: 0 as the paper's "
                                         "text says; -2 (= -dim(A) on the maze, SAC's usual target) lets its std "
                                         "shrink once the noise has found s*: with --repr-norm --actor-goals single "

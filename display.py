@@ -1,11 +1,12 @@
 """The live view of a run in the terminal: a bar of env steps, a row per seed, and for one seed on a maze the
-maze itself with the cells visited and the last evaluation's path. Without a terminal, one plain line every
-10 seconds. It reads what the loop reports (``training.Progress``) or what another process writes
+maze itself with the cells visited and the last evaluation's path. Without a terminal, a plain line at most
+every 10 seconds, when it changed. It reads what the loop reports (``training.Progress``) or what another process writes
 (``metrics.jsonl``), and imports no JAX.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import Optional
@@ -16,6 +17,8 @@ from rich.table import Table
 import tasks
 
 console = Console()
+if not console.is_terminal and "COLUMNS" not in os.environ:  # a pipe or a log file: whole tables, not 80 columns
+    console = Console(width=160)
 
 
 def fmt(value: Optional[float]) -> str:
@@ -106,7 +109,7 @@ class Display:
                             TextColumn("elapsed {task.fields[elapsed]}  remaining"), TimeRemainingColumn(),
                             console=console, speed_estimate_period=self.speed_window_s)
         self.bar_task = self.bar.add_task("train", total=env_steps, completed=done, elapsed=clock(0))
-        self.last_plain = 0.0
+        self.last_plain, self.last_line = 0.0, None
 
     def live(self):
         import contextlib
@@ -127,8 +130,10 @@ class Display:
             self.bar.update(self.bar_task, completed=min(r["env_steps"] for r in self.rows.values()),
                             elapsed=clock(wall_s))
         if not console.is_terminal and time.monotonic() - self.last_plain >= self.plain_every_s:
-            self.last_plain = time.monotonic()
-            print(self.plain_line(), flush=True)
+            self.last_plain, line = time.monotonic(), self.plain_line()
+            if line != self.last_line:  # another process's logs change only at its evaluations
+                self.last_line = line
+                print(line, flush=True)
 
     def plain_line(self) -> str:
         parts = [f"seed {r['seed']}: {r['env_steps']:,} env steps, eval {fmt(r['eval_success'])}, "

@@ -269,6 +269,21 @@ def test_a_resumed_run_s_bar_starts_at_its_steps_and_its_elapsed_time_goes_on():
     assert display.bar.tasks[0].completed == 21_000 and display.bar.tasks[0].fields["elapsed"] == "1:02:05"
 
 
+def test_without_a_terminal_a_plain_line_is_printed_only_when_it_changed(capsys):
+    """Workers' logs change only at their evaluations: the view, read every second, must not repeat itself."""
+    import display
+    import tasks
+
+    view = display.Display(40_000, [0], tasks.get_task("open"))
+    view.plain_every_s = 0.0
+    row = {"seed": 0, "env_steps": 800, "episodes": 16, "eval_success": 0.0, "cells_visited": 9, "closest": 2.0,
+           "first_success_episode": None, "accuracy": 0.5, "wall_s": 5.0}
+    for update in ([row], [row], [row], [{**row, "env_steps": 1_600, "wall_s": 9.0}], []):
+        view.update(update)
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 2 and "seed 0: 800 env steps" in lines[0] and "seed 0: 1,600 env steps" in lines[1]
+
+
 def test_the_time_remaining_comes_from_the_pace_of_rows_a_minute_apart():
     import display
     import tasks

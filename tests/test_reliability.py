@@ -249,6 +249,18 @@ def test_a_checkpoint_from_another_config_of_the_same_shapes_is_refused(finished
                    "gamma differ")
 
 
+def test_a_raised_budget_is_saved_so_a_later_plain_resume_keeps_it(finished_run):
+    """8,000 env steps done; --steps 8,100 trains one round of 200 steps past it, to 8,200."""
+    raised = cli("--out", str(finished_run), "--resume", "--steps", "8100")
+    assert raised.returncode == 0, raised.stderr
+    assert json.loads((finished_run / "config.json").read_text())["env_steps"] == 8100
+    assert json.loads((finished_run / "summary.json").read_text())["env_steps"] == 8200
+    for again in (["--resume"], ["--resume", "--steps", "8100"]):  # finished past its budget: nothing to train
+        result = cli("--out", str(finished_run), *again)
+        assert result.returncode == 0, result.stderr
+        assert json.loads((finished_run / "summary.json").read_text())["env_steps"] == 8200
+
+
 def test_resume_with_a_budget_below_the_steps_done_is_refused(finished_run):
     before = snapshot(finished_run)
     assert_refused(cli("--out", str(finished_run), "--resume", "--steps", "4000"), finished_run, before,
@@ -258,7 +270,7 @@ def test_resume_with_a_budget_below_the_steps_done_is_refused(finished_run):
 def test_resume_with_a_different_option_is_refused(finished_run):
     before = snapshot(finished_run)
     assert_refused(cli("--out", str(finished_run), "--resume", "--batch-size", "16"), finished_run, before,
-                   "--batch-size differ")
+                   "--resume keeps the run's config: --batch-size is 8 there, not 16")
 
 
 def test_an_existing_run_is_refused_without_resume_or_force(finished_run):
