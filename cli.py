@@ -311,6 +311,7 @@ def execute_plan(plan: dict, config, out: Path, workers: int, backend: str,
     try:
         with stop_on_ctrl_c(display, stop), display.live():
             if in_process:
+                display.update([progress_of_dir(dir_of(seed), seed) for seed in plan["seeds"]])  # finished ones too
                 for job in jobs:
                     if not stop["requested"]:
                         launch.run_job(job, on_progress=display.update, should_stop=lambda: stop["requested"])
@@ -392,7 +393,8 @@ def resumed_config(out: Optional[Path], preset: Optional[str], options: dict):
 def kept_config(saved, options: dict):
     """The saved config of a run being resumed, with the new step budget of ``--steps`` if given. Any other
     option given on the command line must agree with the saved one."""
-    differ = [f"{name} is {getattr(saved, name)!r} there, not {value!r}" for name, value in options.items()
+    differ = [f"{config_flag(name)} is {shown(getattr(saved, name))} there, not {shown(value)}"
+              for name, value in options.items()
               if value is not None and name != "env_steps" and getattr(saved, name) != value]
     if differ:
         raise ValueError(f"--resume keeps the run's config: {'; '.join(differ)}")
@@ -547,9 +549,10 @@ def ablate(
             lambda s, v=variant: (out / v / f"seed{s}").resolve())]
     jobs_ = [job for _, job in labelled]
     done = len(variants) * len(seed_list) - sum(len(job.configs) for job in jobs_)
+    in_process = backend == "local" and workers == 1
+    where = "in this process" if in_process else f"on {min(workers, max(len(jobs_), 1))} {backend} worker(s)"
     console.print(f"[bold]sgcrl-mini ablate[/] {len(variants)} variants x {len(seed_list)} seeds: {len(jobs_)} "
-                  f"group(s) to train on {min(workers, max(len(jobs_), 1))} {backend} worker(s), {done} run(s) "
-                  f"finished already -> {out}")
+                  f"group(s) to train {where}, {done} run(s) finished already -> {out}")
     base_values = base.to_json()
     for variant, config in variants.items():  # what a variant's learner made it leave at the paper's value
         others = {k: v for k, v in config.to_json().items() if k not in varied and v != base_values[k]}
@@ -564,7 +567,7 @@ def ablate(
     stop = {"requested": False}
     try:
         with stop_on_ctrl_c(display, stop), display.live():
-            if backend == "local" and workers == 1:
+            if in_process:
                 for variant, job in labelled:
                     if not stop["requested"]:
                         launch.run_job(job, should_stop=lambda: stop["requested"], on_progress=lambda rows, v=variant:

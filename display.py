@@ -96,7 +96,7 @@ class Display:
     Sawyer task), the closest approach to s* (maze cells; on a Sawyer task the last evaluation's ‖s − s*‖) and
     the first successful episode, and for one seed
     on a maze a map of the cells visited and the last evaluation's path. Without a terminal (a pipe, nohup, a
-    cluster job), one plain line every 10 seconds."""
+    cluster job), a plain line at most every 10 seconds, when it changed."""
 
     plain_every_s = 10.0
     speed_window_s = 600.0  # the pace behind "remaining": a long run reports a row only every minute or so

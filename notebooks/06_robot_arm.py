@@ -3,9 +3,9 @@
 #
 # The paper's harder tasks are Meta-World Sawyer tasks: put a block in a bin, a lid on a box, a peg into a
 # hole, each from one goal state and no reward. Their state is $[\text{hand } xyz, \text{gripper},
-# \text{object}]$ and the goal is an *ideal final state* made by hand: the hand just above (bin, box) or beside (peg) the object target,
-# the gripper closed on it (0.4), the object at the target. In `sawyer-bin` the target is a constant, the
-# bin's centre $(0.12, 0.70, 0.02)$, and the hand's goal is 3 cm above it.
+# \text{object}]$ and the goal is an *ideal final state* made by hand: the hand just above (bin, box) or beside
+# (peg) the object target, the gripper closed on it (0.4), the object at the target. In `sawyer-bin` the
+# target is a constant, the bin's centre $(0.12, 0.70, 0.02)$, and the hand's goal is 3 cm above it.
 
 # %% tags=["parameters"]
 import os

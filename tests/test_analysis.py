@@ -203,7 +203,7 @@ def test_ablate_runs_end_to_end_and_plot_reads_it(tmp_path):
     # The baselines of fig:baselines are variants like any other: SGCRL, SAC and SAC + HER.
     args = ["ablate", "--algo", "sac,sac-her", "--task", "open", "--seeds", "0-1", "--steps", "1600",
             "--batch-size", "16", "--warmup-steps", "400", "--out", str(out)]
-    result = cli(*args)
+    result = cli(*args, "--jobs", "2")  # groups of 3 seeds at most: [0, 1]
     assert result.returncode == 0, result.stderr
     results = json.loads((out / "results.json").read_text())["results"]
     assert list(results) == ["algo=sgcrl", "algo=sac", "algo=sac-her"]

@@ -65,12 +65,13 @@ def test_sampled_rows_pair_each_state_with_a_strictly_later_state_of_the_same_ep
 
 def test_rows_come_from_stored_episodes_only_and_their_futures_from_the_truncated_geometric():
     """A buffer with room for 50 holds 20 episodes: no row may come from an empty slot. From t = 0 of a
-    10-step episode, s_{t+k} is drawn with probability γ^k / Σ_{j=1..10} γ^j, k = 1..10 (s_10 about 0.096)."""
+    10-step episode, s_{t+k} is drawn with probability γ^k / Σ_{j=1..10} γ^j, k = 1..10: at γ = 0.8, 0.22 for
+    s_1 down to 0.03 for s_10."""
     buffer = make_buffer(20, capacity=50)
     state = np.asarray(sm.sample_batch(buffer, KEY, 4096, 0.99).state)
     assert len(np.unique(state[:, 0])) == 20
     assert np.mean(state[:, 0] == 0) < 0.08  # 1/20 of the rows: an empty slot's zeros would read as episode 0
-    n, gamma = 20_000, 0.99
+    n, gamma = 20_000, 0.8
     future = np.asarray(sm.sample_batch(buffer, KEY, n, gamma, jnp.zeros(n, int), jnp.zeros(n, int)).future_state)
     pmf = gamma ** np.arange(1, 11) / np.sum(gamma ** np.arange(1, 11))
     assert np.abs(np.bincount(future[:, 1].astype(int), minlength=11)[1:] / n - pmf).max() < 0.01
