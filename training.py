@@ -584,6 +584,8 @@ def run_group(config: Config, runs: list[SeedRun], on_progress, should_stop) -> 
     lead = runs[0].counters  # the schedule (env steps, updates, next evaluation, ...) is every seed's
     if any(run.counters.env_steps != lead.env_steps for run in runs):
         raise ValueError("the checkpoints of a group stand at different env steps; resume its seeds one by one")
+    for run in runs:  # every seed accepted: a resumed one's config.json now holds the budget it trains to
+        rundir.write_json_atomic(run.run_dir / "config.json", run.config.to_json())
     learner = Learner(config, runs, shard_seeds(stack_seeds([run.arrays for run in runs])))
     for run in runs:
         del run.arrays

@@ -165,6 +165,7 @@ def test_a_finished_group_resumed_with_a_larger_budget_trains_every_seed_on_to_i
     for seed in range(4):
         summary = json.loads((out / f"seed{seed}" / "summary.json").read_text())
         assert summary["finished"] and summary["env_steps"] == 7600, seed
+        assert json.loads((out / f"seed{seed}" / "config.json").read_text())["env_steps"] == 7600, seed
         before, after = rows(reference / f"seed{seed}"), rows(out / f"seed{seed}")
         assert len(after) > len(before) and after[:len(before)] == before, seed
 
