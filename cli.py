@@ -185,6 +185,11 @@ def parse_seed_list(text: str) -> list[int]:
         fail(str(error))
 
 
+def in_this_process(backend: str, workers: int, num_jobs: int) -> bool:
+    """Groups run one after another in this process with the local backend and one worker or one group left."""
+    return backend == "local" and (workers == 1 or num_jobs <= 1)
+
+
 def check_parallel(jobs: Optional[int], backend: str) -> int:
     """The number of worker processes (default: one per core) and a known backend."""
     if backend not in ("local", "ray"):
@@ -285,9 +290,9 @@ def resumed_group(out: Path, preset: Optional[str], options: dict):
 
 def execute_plan(plan: dict, config, out: Path, workers: int, backend: str,
                  label: str = "") -> list[Optional[dict]]:
-    """Train every group of ``plan`` (seeds of ``config``) under ``out/seedN``: one after another in this process
-    when the backend is local and one worker or one job is left, else on ``workers`` processes or Ray tasks.
-    Returns the seeds' summaries (None for a seed that has none yet)."""
+    """Train every group of ``plan`` (seeds of ``config``) under ``out/seedN``: in this process
+    (:func:`in_this_process`), else on ``workers`` processes or Ray tasks. Returns the seeds' summaries (None for
+    a seed that has none yet)."""
     import launch
     import rundir
     import training
@@ -299,7 +304,7 @@ def execute_plan(plan: dict, config, out: Path, workers: int, backend: str,
     except (ValueError, FileExistsError) as error:
         fail(str(error))
     done = len(plan["seeds"]) - sum(len(job.configs) for job in jobs)
-    in_process = backend == "local" and (workers == 1 or len(jobs) <= 1)  # one group after another
+    in_process = in_this_process(backend, workers, len(jobs))
     used = min(workers, len(jobs)) if backend == "local" else workers
     where = (f"{len(jobs)} group(s) of at most {max(map(len, plan['groups']))} seeds "
              + ("in this process" if in_process else f"on {used} {backend} worker(s)"))
@@ -549,7 +554,7 @@ def ablate(
             lambda s, v=variant: (out / v / f"seed{s}").resolve())]
     jobs_ = [job for _, job in labelled]
     done = len(variants) * len(seed_list) - sum(len(job.configs) for job in jobs_)
-    in_process = backend == "local" and workers == 1
+    in_process = in_this_process(backend, workers, len(jobs_))
     where = "in this process" if in_process else f"on {min(workers, max(len(jobs_), 1))} {backend} worker(s)"
     console.print(f"[bold]sgcrl-mini ablate[/] {len(variants)} variants x {len(seed_list)} seeds: {len(jobs_)} "
                   f"group(s) to train {where}, {done} run(s) finished already -> {out}")

@@ -203,8 +203,8 @@ class Config:
 # actor trained on s* alone (the analysis of Bastankhah et al. 2026) and SAC's entropy target -dim(A) = -2
 # (Haarnoja et al. 2018) for the adaptive α. With those, the paper's 256-256 networks met the same rule by 2M
 # env steps (8 of seeds 0-9 by 0.61M, 7 of 100-109 by 0.79M; section 9, the ladder), four to six times sooner.
-# The release's actors stayed random for 13.8k transitions on the spiral (by its published logs), not the table's 10k: a
-# 14k warm-up met the same rule again, 9 and 9 by 0.61M (section 9, "The release's warm-up").
+# The release's actors stayed random for 13.8k transitions on the spiral (by its published logs), not the
+# table's 10k: a 14k warm-up met the same rule again, 9 and 9 by 0.61M (section 9, "The release's warm-up").
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     "default": {"num_envs": 16, "updates_per_env_step": 0.25, "batch_size": 32,

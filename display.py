@@ -1,7 +1,7 @@
 """The live view of a run in the terminal: a bar of env steps, a row per seed, and for one seed on a maze the
 maze itself with the cells visited and the last evaluation's path. Without a terminal, a plain line at most
-every 10 seconds, when it changed. It reads what the loop reports (``training.Progress``) or what another process writes
-(``metrics.jsonl``), and imports no JAX.
+every 10 seconds, when it changed. It reads what the loop reports (``training.Progress``) or what another
+process writes (``metrics.jsonl``), and imports no JAX.
 """
 
 from __future__ import annotations

@@ -112,9 +112,9 @@ def future_offsets(key: jax.Array, horizon: jax.Array, gamma: float) -> jax.Arra
 
 def sample_batch(buffer: EpisodeBuffer, key: jax.Array, batch_size: int, gamma: float,
                  episode: jax.Array | None = None, t: jax.Array | None = None) -> Batch:
-    """B rows (s_t, a_t, s_{t+Δ}), each from an independently drawn episode, so that the
-    other rows' future states are negatives drawn from the marginal over future states. ``episode`` and ``t``,
-    both (B,), fix the rows' episodes and times instead of drawing them; Δ is always drawn."""
+    """B rows (s_t, a_t, s_{t+Δ}), each from an independently drawn episode, so that the other rows' future
+    states are negatives drawn from the marginal over future states. ``episode`` and ``t``, both (B,), fix the
+    rows' episodes and times instead of drawing them; Δ is always drawn."""
     key_episode, key_time, key_offset = jax.random.split(key, 3)
     episode_length = buffer.actions.shape[1]
     if episode is None:

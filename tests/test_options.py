@@ -95,12 +95,12 @@ def test_all_options_off_give_one_updates_losses_and_gradients_bit_for_bit():
     # The update's new policy is one step of the paper's Adam (3e-4, eps 1e-7) on the released actor loss's
     # gradient, reparameterised through the sampled action: a stop_gradient on it would leave the loss as is.
     ours = jax.grad(lambda p: sm.actor_loss(p, state.critic_params, state.log_alpha, batch, KEY, config)[0])
-    for a, b in zip(jax.tree.leaves(ours(state.policy_params)),
-                    jax.tree.leaves(jax.grad(reference_actor_loss)(policy, critic, batch, KEY))):
+    reference = jax.grad(reference_actor_loss)(policy, critic, batch, KEY)
+    for a, b in zip(jax.tree.leaves(ours(state.policy_params)), jax.tree.leaves(reference)):
         assert np.allclose(a, b, rtol=1e-5, atol=1e-7)
     new_state, _ = sm.update(state, batch, KEY, config)
     adam = optax.adam(3e-4, eps=1e-7)
-    steps, _ = adam.update(jax.grad(reference_actor_loss)(policy, critic, batch, KEY), adam.init(policy))
+    steps, _ = adam.update(reference, adam.init(policy))
     expected = optax.apply_updates(policy, steps)
     assert jax.tree.structure(new_state.policy_params) == jax.tree.structure(expected)
     for a, b in zip(jax.tree.leaves(new_state.policy_params), jax.tree.leaves(expected)):

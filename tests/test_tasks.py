@@ -157,7 +157,7 @@ def test_the_loop_counts_the_first_episode_that_reached_s_star_not_its_sampled_g
                                  np.array([1, 0, 1, 0], bool), np.array([0, 0, 0, 1], bool), np.zeros(4)))
     assert run.counters.first_success_episode == 4 and run.counters.episodes == 4
     assert run.counters.window_successes == 2 and run.counters.env_steps == 200
-    run.logs.episodes_file.flush()
+    run.logs.close()
     rows = (tmp_path / "run" / "episodes.csv").read_text().splitlines()[1:]
     assert [row.split(",")[:4] for row in rows] == [["1", "50", "1", "0"], ["2", "100", "0", "0"],
                                                     ["3", "150", "1", "0"], ["4", "200", "0", "1"]]
