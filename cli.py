@@ -237,6 +237,8 @@ def train(
     if task is None and not resume:
         fail(f"name the TASK to train on: {', '.join(tasks.TASKS)}")
     try:
+        if resume and out is not None:
+            rundir.refuse_if_in_use(out)
         if resume and out is not None and (out / "group.json").exists():
             if seed_list is not None or group_size is not None:
                 raise ValueError("--resume keeps the group's seeds and groups; drop --seeds and --group-size")
@@ -257,7 +259,7 @@ def train(
                 plan = {"seeds": seed_list, "groups": launch.plan_groups(seed_list, size),
                         "config": config.to_json()}
                 rundir.write_json_atomic(run_dir / "group.json", plan)
-    except (ValueError, FileExistsError) as error:
+    except (ValueError, FileExistsError, rundir.RunInUse) as error:
         fail(str(error))
 
     launch.single_threaded_xla()  # before JAX starts: the input is checked without it, so errors answer at once
@@ -516,6 +518,10 @@ def ablate(
     if taken and not (force or resume):
         fail(f"ablation directory {out} already exists; pass --resume to continue it, --force to overwrite "
              "it, or --out to choose another")
+    try:
+        rundir.refuse_if_in_use(out)
+    except rundir.RunInUse as error:
+        fail(str(error))
 
     launch.single_threaded_xla()  # before JAX starts: the input is checked without it, so errors answer at once
     import training

@@ -5,10 +5,13 @@ checkpoint, so that the command line checks its input without starting JAX. A ru
 ``config.json``, ``metrics.jsonl``, ``episodes.csv``, ``trajectories.jsonl``, on a maze ``similarity.jsonl``,
 ``checkpoint.npz`` (with a readable ``checkpoint.json``) and ``summary.json``. A group of seeds trained together
 writes one ordinary run directory per seed, ``DIR/seedN``, next to ``DIR/group.json``, which names the seeds.
+A run directory being trained holds the lock on its ``.lock`` file (:func:`claimed`), so that a second process
+cannot train, resume or overwrite it at the same time.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import os
@@ -19,6 +22,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+try:
+    import fcntl
+except ImportError:  # Windows: runs are not locked there
+    fcntl = None
 
 RUN_FILES = ("config.json", "metrics.jsonl", "episodes.csv", "trajectories.jsonl", "similarity.jsonl",
              "checkpoint.npz", "checkpoint.json", "summary.json", "plot.png")
@@ -155,6 +163,7 @@ def prepare_run_dir(run_dir: Path, force: bool) -> None:
         if not force:
             raise FileExistsError(f"run directory {run_dir} already exists; pass --resume to continue it, "
                                   "--force to overwrite it, or --out to choose another")
+        refuse_if_in_use(run_dir)
         for name in RUN_FILES + ("group.json",):
             (run_dir / name).unlink(missing_ok=True)
         shutil.rmtree(run_dir / "tensorboard", ignore_errors=True)
@@ -162,6 +171,58 @@ def prepare_run_dir(run_dir: Path, force: bool) -> None:
             if (seed_dir / "config.json").exists():
                 prepare_run_dir(seed_dir, force=True)
     run_dir.mkdir(parents=True, exist_ok=True)
+
+
+LOCK = ".lock"
+
+
+class RunInUse(RuntimeError):
+    """Another process holds the lock of a run directory."""
+
+
+@contextlib.contextmanager
+def lock(run_dir: Path):
+    """Hold ``run_dir``'s lock (an exclusive ``flock`` on ``run_dir/.lock``, which names the holder's pid) while
+    the block runs; the operating system lets go of it when the process ends, however it ends. Raises
+    :class:`RunInUse` at once if another process holds it."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    with open(run_dir / LOCK, "a+") as f:
+        take_lock(f, run_dir)
+        f.truncate(0)
+        f.write(f"{os.getpid()}\n")
+        f.flush()
+        yield
+
+
+@contextlib.contextmanager
+def claimed(run_dirs: list[Path]):
+    """Hold the locks of all ``run_dirs`` while the block runs (:func:`lock`)."""
+    with contextlib.ExitStack() as stack:
+        for run_dir in run_dirs:
+            stack.enter_context(lock(run_dir))
+        yield
+
+
+def refuse_if_in_use(directory: Path) -> None:
+    """Raise :class:`RunInUse` if a run anywhere under ``directory`` (itself, a group's seeds, an ablation's
+    variants) is being trained by another process. Writes nothing."""
+    directory = Path(directory)
+    for lock_file in sorted(directory.rglob(LOCK)) if directory.is_dir() else []:
+        with open(lock_file) as f:
+            take_lock(f, lock_file.parent)  # and let go of it as the file closes
+
+
+def take_lock(f, run_dir: Path) -> None:
+    if fcntl is None:
+        return
+    try:
+        fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        f.seek(0)
+        holder = f.read().strip() or "unknown"
+        raise RunInUse(f"run directory {run_dir} is in use by another process (pid {holder}); wait for it to "
+                       "end or stop it first") from None
 
 
 def keep_first_lines(path: Path, count: int) -> None:

@@ -523,16 +523,17 @@ def train_group(configs: list[Config], run_dirs: list[Path | str],
     The seeds advance in lockstep, so one schedule serves them all. With ``resume`` every seed continues from
     the checkpoint in its run directory exactly where it stood (all must stand at the same env step). When
     ``should_stop()`` turns true the loop checkpoints at the end of the round and returns with
-    ``summary["finished"] = False``."""
+    ``summary["finished"] = False``. The run directories stay locked meanwhile (:func:`rundir.claimed`)."""
     config = group_config(configs)
-    if resume:
-        rundir.complete_checkpoints(run_dirs)
-    runs = [SeedRun(c, d, resume) for c, d in zip(configs, run_dirs)]
-    try:
-        return run_group(config, runs, on_progress, should_stop)
-    finally:
-        for run in runs:
-            run.logs.close()
+    with rundir.claimed(run_dirs):  # no other process trains these seeds meanwhile
+        if resume:
+            rundir.complete_checkpoints(run_dirs)
+        runs = [SeedRun(c, d, resume) for c, d in zip(configs, run_dirs)]
+        try:
+            return run_group(config, runs, on_progress, should_stop)
+        finally:
+            for run in runs:
+                run.logs.close()
 
 
 class Learner:

@@ -170,7 +170,7 @@ def test_train_writes_a_complete_run_directory_and_force_replaces_it(tmp_path):
     assert result.returncode == 0, result.stderr
     names = {p.name for p in run_dir.iterdir()}
     assert names == {"config.json", "metrics.jsonl", "episodes.csv", "trajectories.jsonl", "similarity.jsonl",
-                     "checkpoint.npz", "checkpoint.json", "summary.json"}
+                     "checkpoint.npz", "checkpoint.json", "summary.json", ".lock"}
     summary = json.loads((run_dir / "summary.json").read_text())
     for key in ("task", "seed", "env_steps", "episodes", "updates", "wall_s", "first_success_episode",
                 "final_eval_success", "best_eval_success", "cells_visited"):

@@ -2,8 +2,11 @@
 
 import hashlib
 import json
+import os
 import random
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -25,7 +28,9 @@ cli = train_cli
 
 
 def snapshot(run_dir):
-    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(run_dir.iterdir())}
+    """The run's files by content; ``.lock`` names whichever process held the run last, so it is left out."""
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(run_dir.iterdir())
+            if p.name != rundir.LOCK}
 
 
 @pytest.fixture(scope="module")
@@ -276,6 +281,42 @@ def test_resume_with_a_different_option_is_refused(finished_run):
 def test_an_existing_run_is_refused_without_resume_or_force(finished_run):
     before = snapshot(finished_run)
     assert_refused(cli("--out", str(finished_run), *RUN), finished_run, before, "already exists")
+
+
+def hold_lock(run_dir):
+    """Another process holding ``run_dir``'s lock, as a run training there does."""
+    code = ("import sys, time, rundir\n"
+            "with rundir.lock(sys.argv[1]):\n    print('held', flush=True)\n    time.sleep(600)")
+    holder = subprocess.Popen([sys.executable, "-c", code, str(run_dir)], stdout=subprocess.PIPE, text=True,
+                              cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert holder.stdout.readline().strip() == "held"
+    return holder
+
+
+def test_a_run_another_process_is_training_is_neither_resumed_nor_overwritten(finished_run, tmp_path):
+    holder = hold_lock(finished_run)
+    try:
+        before = snapshot(finished_run)
+        in_use = f"run directory {finished_run} is in use by another process (pid {holder.pid})"
+        assert_refused(cli("--out", str(finished_run), "--resume", "--steps", "8100"), finished_run, before, in_use)
+        assert_refused(cli("--out", str(finished_run), "--force", *RUN), finished_run, before, in_use)
+        with pytest.raises(rundir.RunInUse, match=f"pid {holder.pid}"):  # the trainer itself takes the lock
+            training.train(sm.Config.from_json(json.loads((finished_run / "config.json").read_text())),
+                           finished_run, resume=True)
+        assert snapshot(finished_run) == before
+        ablation = tmp_path / "ablation"  # a seed of an ablation in use: the whole ablation is kept
+        (ablation / "sgcrl").mkdir(parents=True)
+        seed_dir = finished_run.rename(ablation / "sgcrl" / "seed0")
+        ablate = ["ablate", "--task", "open", "--explore", "multi", "--seeds", "0", "--out", str(ablation), "--force",
+                  *RUN]
+        result = subprocess.run([sys.executable, "-m", "cli", *ablate], capture_output=True, text=True, cwd=ROOT,
+                                env={**os.environ, "PYTHONPATH": str(ROOT)}, timeout=300)
+        assert result.returncode == 2 and f"{seed_dir} is in use by another process" in result.stderr, result.stderr
+        assert snapshot(seed_dir) == before
+    finally:
+        holder.kill()
+        holder.wait()
+    rundir.refuse_if_in_use(tmp_path)  # the lock goes with the process that held it
 
 
 def test_a_batch_larger_than_the_first_buffer_is_refused(tmp_path):
