@@ -285,6 +285,10 @@ def resumed_group(out: Path, preset: Optional[str], options: dict):
     saved = Config.from_json(plan["config"])
     config = kept_config(saved, {name: value for name, value in options.items() if name != "seed"})
     check_budget(config, min(max(steps_done(out / f"seed{seed}") for seed in plan["seeds"]), saved.env_steps))
+    for seed in plan["seeds"]:  # refused before group.json takes a new budget (the trainer reads them in full)
+        path = out / f"seed{seed}" / "checkpoint.npz"
+        if path.exists() and rundir.checkpoint_meta(path) is None:
+            raise ValueError(f"checkpoint {path} is damaged or not a checkpoint")
     if config != saved:
         rundir.write_json_atomic(out / "group.json", {**plan, "config": config.to_json()})
     return plan, config
@@ -327,7 +331,7 @@ def execute_plan(plan: dict, config, out: Path, workers: int, backend: str,
                     display.update([progress_of_dir(dir_of(seed), seed) for seed in plan["seeds"]])
 
                 launch.run_jobs(jobs, workers, backend, watch, stopping=lambda: stop["requested"])
-    except ValueError as error:
+    except (ValueError, rundir.RunInUse) as error:
         fail(str(error))
     except training.NonFiniteLoss as error:
         print(f"error: {error}", file=sys.stderr)
@@ -360,6 +364,7 @@ def stop_on_ctrl_c(display: Display, stop: dict):
 def execute(config, run_dir: Path, resume: bool) -> dict:
     """Run one training in this process under the live display, print its summary, and turn its failures into
     exit codes."""
+    import rundir
     import training
 
     verb = "resuming" if resume else "training"
@@ -371,7 +376,7 @@ def execute(config, run_dir: Path, resume: bool) -> dict:
         with stop_on_ctrl_c(display, stop), display.live():
             summary = training.train(config, run_dir, on_progress=display.update, resume=resume,
                                      should_stop=lambda: stop["requested"])
-    except ValueError as error:  # a damaged checkpoint or one from another config, found before any write
+    except (ValueError, rundir.RunInUse) as error:  # a damaged or foreign checkpoint, found before any write
         fail(str(error))
     except training.NonFiniteLoss as error:
         print(f"error: {error}", file=sys.stderr)

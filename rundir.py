@@ -238,15 +238,15 @@ class RunLogs:
     ``similarity``, ``similarity.jsonl`` (one row per evaluation each), and ``episodes.csv`` (one row per
     training episode).
 
-    A new run starts them empty (``episodes.csv`` with its header) and writes ``config.json``; a resumed one
-    first cuts them back to the rows its checkpoint counts, so no row is duplicated or missing."""
+    Both write ``config.json``. A new run starts the logs empty (``episodes.csv`` with its header); a resumed
+    one first cuts them back to the rows its checkpoint counts, so no row is duplicated or missing."""
 
     def __init__(self, run_dir: Path, config: dict, rows: tuple[int, int] | None = None, similarity: bool = False):
         self.run_dir = run_dir = Path(run_dir)
         per_evaluation = ["metrics.jsonl", "trajectories.jsonl"] + ["similarity.jsonl"] * similarity
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(run_dir / "config.json", config)  # a resumed run's: with the budget it now trains to
         if rows is None:
-            run_dir.mkdir(parents=True, exist_ok=True)
-            write_json_atomic(run_dir / "config.json", config)
             for name in per_evaluation:
                 (run_dir / name).write_text("")
             (run_dir / "episodes.csv").write_text(",".join(EPISODE_COLUMNS) + "\n")

@@ -372,11 +372,17 @@ class SeedRun:
         # The goal-similarity map is drawn over a maze's free cells, from the contrastive critic.
         maps = isinstance(task, tasks.MazeTask) and config.algo == "sgcrl"
         self.map_cells = tasks.free_cells(task.walls) if maps else None  # (N, 2) row, col
-        rows = (self.counters.metrics_rows, self.counters.episode_rows) if resume else None
-        self.logs = rundir.RunLogs(self.run_dir, config.to_json(), rows, similarity=maps)
+        self.resumed = resume
+        self.logs = None  # open_logs(), once every seed of the group is accepted
         self.visited = np.array(self.arrays.pop("visited"))
         self.eval_path = None
         self.last_similarity = {}
+
+    def open_logs(self) -> None:
+        """Start the logs and write config.json, or on resume cut the logs back to the rows the checkpoint counts
+        and write config.json with the budget the run now trains to."""
+        rows = (self.counters.metrics_rows, self.counters.episode_rows) if self.resumed else None
+        self.logs = rundir.RunLogs(self.run_dir, self.config.to_json(), rows, similarity=self.map_cells is not None)
 
     def record_round(self, batch: Episodes) -> None:
         """Count a round's episodes (the first to reach s* is the first success), mark the cells they visited
@@ -528,12 +534,17 @@ def train_group(configs: list[Config], run_dirs: list[Path | str],
     with rundir.claimed(run_dirs):  # no other process trains these seeds meanwhile
         if resume:
             rundir.complete_checkpoints(run_dirs)
-        runs = [SeedRun(c, d, resume) for c, d in zip(configs, run_dirs)]
+        runs = [SeedRun(c, d, resume) for c, d in zip(configs, run_dirs)]  # each checkpoint read and checked
+        if any(run.counters.env_steps != runs[0].counters.env_steps for run in runs):
+            raise ValueError("the checkpoints of a group stand at different env steps; resume its seeds one by one")
         try:
+            for run in runs:  # every seed accepted: only now is anything written
+                run.open_logs()
             return run_group(config, runs, on_progress, should_stop)
         finally:
             for run in runs:
-                run.logs.close()
+                if run.logs is not None:
+                    run.logs.close()
 
 
 class Learner:
@@ -583,10 +594,6 @@ class Learner:
 
 def run_group(config: Config, runs: list[SeedRun], on_progress, should_stop) -> list[dict]:
     lead = runs[0].counters  # the schedule (env steps, updates, next evaluation, ...) is every seed's
-    if any(run.counters.env_steps != lead.env_steps for run in runs):
-        raise ValueError("the checkpoints of a group stand at different env steps; resume its seeds one by one")
-    for run in runs:  # every seed accepted: a resumed one's config.json now holds the budget it trains to
-        rundir.write_json_atomic(run.run_dir / "config.json", run.config.to_json())
     learner = Learner(config, runs, shard_seeds(stack_seeds([run.arrays for run in runs])))
     for run in runs:
         del run.arrays

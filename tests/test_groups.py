@@ -170,6 +170,24 @@ def test_a_finished_group_resumed_with_a_larger_budget_trains_every_seed_on_to_i
         assert len(after) > len(before) and after[:len(before)] == before, seed
 
 
+def test_a_group_resume_refused_by_one_seed_writes_nothing_in_the_others(tmp_path, reference):
+    """Seed 1's checkpoint is damaged; seed 0, read first, holds a row past its checkpoint (as after a kill) that
+    a resume would cut, and a raised budget would be written into its config.json: neither may happen."""
+    out = tmp_path / "damaged"
+    subprocess.run(["cp", "-r", str(reference), str(out)], check=True)
+    metrics = out / "seed0" / "metrics.jsonl"
+    last = json.loads(metrics.read_text().splitlines()[-1])
+    metrics.write_text(metrics.read_text() + json.dumps({**last, "env_steps": last["env_steps"] + 800}) + "\n")
+    data = (out / "seed1" / "checkpoint.npz").read_bytes()
+    (out / "seed1" / "checkpoint.npz").write_bytes(data[: len(data) // 2])
+    before = {path: path.read_bytes() for path in sorted(out.rglob("*")) if path.is_file() and path.name != ".lock"}
+    result = cli("--out", str(out), "--resume", "--steps", "7600", "--jobs", "1")
+    assert result.returncode == 2 and "damaged or not a checkpoint" in result.stderr, result.stderr
+    after = {path: path.read_bytes() for path in sorted(out.rglob("*")) if path.is_file() and path.name != ".lock"}
+    assert after.keys() == before.keys() and all(after[path] == before[path] for path in before), \
+        [path.relative_to(out) for path in before if after.get(path) != before[path]]
+
+
 @pytest.mark.parametrize("whole_group", [True, False], ids=["ctrl-c", "kill-int-parent"])
 def test_ctrl_c_stops_every_worker_with_a_checkpoint_and_resume_finishes(tmp_path, reference, whole_group):
     out = tmp_path / "interrupted"

@@ -152,6 +152,7 @@ def test_the_loop_counts_the_first_episode_that_reached_s_star_not_its_sampled_g
 
     config = sm.make_config("default", task="open", explore="multi", num_envs=4, hidden=(16, 16))
     run = training.SeedRun(config, tmp_path / "run", resume=False)
+    run.open_logs()
     observations = np.full((4, 51, 2), 0.5, np.float32)
     run.record_round(sm.Episodes(observations, np.zeros((4, 50, 2), np.float32), np.zeros((4, 2), np.float32),
                                  np.array([1, 0, 1, 0], bool), np.array([0, 0, 0, 1], bool), np.zeros(4)))
