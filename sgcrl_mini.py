@@ -44,6 +44,7 @@ class EpisodeBuffer(NamedTuple):
     observations: jax.Array  # (capacity, T + 1, obs_dim)
     actions: jax.Array  # (capacity, T, action_dim)
     commanded_goals: jax.Array  # (capacity, goal_dim): the goal the episode was collected with
+    single_goals: jax.Array  # (capacity, goal_dim): its s*, the same unless goals were sampled
     size: jax.Array  # () int32: number of stored episodes
     insert_at: jax.Array  # () int32: slot of the next episode
 
@@ -53,6 +54,7 @@ class Batch(NamedTuple):
     action: jax.Array  # (B, action_dim): a_t
     future_state: jax.Array  # (B, obs_dim): s_{t+Δ}, the positive goal of row i
     commanded_goal: jax.Array  # (B, goal_dim): the goal its episode was collected with
+    single_goal: jax.Array  # (B, goal_dim): its episode's s* (the evaluation goal)
 
 
 def init_buffer(capacity: int, episode_length: int, obs_dim: int, action_dim: int) -> EpisodeBuffer:
@@ -60,20 +62,24 @@ def init_buffer(capacity: int, episode_length: int, obs_dim: int, action_dim: in
         observations=jnp.zeros((capacity, episode_length + 1, obs_dim), jnp.float32),
         actions=jnp.zeros((capacity, episode_length, action_dim), jnp.float32),
         commanded_goals=jnp.zeros((capacity, obs_dim), jnp.float32),
+        single_goals=jnp.zeros((capacity, obs_dim), jnp.float32),
         size=jnp.zeros((), jnp.int32),
         insert_at=jnp.zeros((), jnp.int32),
     )
 
 
 @partial(jax.jit, donate_argnums=0)
-def add_episodes(buffer: EpisodeBuffer, observations, actions, commanded_goals) -> EpisodeBuffer:
-    """Store N whole episodes, overwriting the oldest when full. observations: (N, T+1, obs_dim)."""
+def add_episodes(buffer: EpisodeBuffer, observations, actions, commanded_goals, single_goals=None) -> EpisodeBuffer:
+    """Store N whole episodes, overwriting the oldest when full. observations: (N, T+1, obs_dim). ``single_goals``
+    (each episode's s*) are the commanded goals if left out, as they are under single-goal collection."""
+    single_goals = commanded_goals if single_goals is None else single_goals
     capacity = buffer.observations.shape[0]
     slots = (buffer.insert_at + jnp.arange(observations.shape[0])) % capacity
     return EpisodeBuffer(
         observations=buffer.observations.at[slots].set(observations),
         actions=buffer.actions.at[slots].set(actions),
         commanded_goals=buffer.commanded_goals.at[slots].set(commanded_goals),
+        single_goals=buffer.single_goals.at[slots].set(single_goals),
         size=jnp.minimum(buffer.size + observations.shape[0], capacity),
         insert_at=(buffer.insert_at + observations.shape[0]) % capacity,
     )
@@ -84,7 +90,7 @@ def stored_episodes(buffer: EpisodeBuffer) -> EpisodeBuffer:
     slots 0, 1, ... and overwrites only once full, so the stored episodes are always the first ``size`` slots."""
     size = int(buffer.size)
     return buffer._replace(observations=buffer.observations[:size], actions=buffer.actions[:size],
-                           commanded_goals=buffer.commanded_goals[:size])
+                           commanded_goals=buffer.commanded_goals[:size], single_goals=buffer.single_goals[:size])
 
 
 def restore_buffer(stored: EpisodeBuffer, empty: EpisodeBuffer) -> EpisodeBuffer:
@@ -95,6 +101,7 @@ def restore_buffer(stored: EpisodeBuffer, empty: EpisodeBuffer) -> EpisodeBuffer
         observations=empty.observations.at[:size].set(stored.observations),
         actions=empty.actions.at[:size].set(stored.actions),
         commanded_goals=empty.commanded_goals.at[:size].set(stored.commanded_goals),
+        single_goals=empty.single_goals.at[:size].set(stored.single_goals),
         size=stored.size,
         insert_at=stored.insert_at,
     )
@@ -126,6 +133,7 @@ def sample_batch(buffer: EpisodeBuffer, key: jax.Array, batch_size: int, gamma: 
         action=buffer.actions[episode, t],
         future_state=buffer.observations[episode, future_t],
         commanded_goal=buffer.commanded_goals[episode],
+        single_goal=buffer.single_goals[episode],
     )
 
 
@@ -402,11 +410,11 @@ def actor_goals(batch: Batch, config: Config) -> tuple[jax.Array, jax.Array, jax
     'mixed' (as released): 2B rows, [s; s] against [future goals; goals rolled by one row], so that row
     B + i is asked to reach g_{i-1}, another episode's future state. The rolled goals are the same B future
     states, so ``goals`` holds them once and ``rows`` = [0, ..., B-1; B-1, 0, ..., B-2]: ψ of the 2B goals
-    is ψ of B goals, rolled. 'single' (the ablation of ``fig:ablations``): B rows, each with its episode's
-    commanded goal s*."""
+    is ψ of B goals, rolled. 'single' (the ablation of ``fig:ablations``): B rows, each with its episode's s*,
+    "the one that is used for evaluation", which under multi-goal collection is not the goal it was commanded."""
     rows = jnp.arange(batch.state.shape[0])
     if config.actor_goals == "single":
-        return batch.state, batch.commanded_goal, rows
+        return batch.state, batch.single_goal, rows
     return (jnp.concatenate([batch.state, batch.state]), batch.future_state,
             jnp.concatenate([rows, jnp.roll(rows, 1)]))  # jnp.roll(rows, 1)[i] = i - 1
 
@@ -561,6 +569,7 @@ class Episodes(NamedTuple):
     observations: np.ndarray  # (N, T + 1, obs_dim)
     actions: np.ndarray  # (N, T, action_dim)
     commanded_goals: np.ndarray  # (N, goal_dim)
+    single_goals: np.ndarray  # (N, goal_dim): each episode's s* (its commanded goal unless goals were sampled)
     success: np.ndarray  # (N,) bool: reached the commanded goal at some step after an action
     single_goal_success: np.ndarray  # (N,) bool: reached s* (the same as success unless goals were sampled)
     min_distance: np.ndarray  # (N,) closest Euclidean distance to the commanded goal
@@ -575,6 +584,7 @@ def collect_episodes(envs: tasks.Envs, act: Callable[[np.ndarray, np.ndarray, in
     ``perturb = (t, deltas)`` moves each env's object by ``deltas[i]`` just before step t; ``frames`` collects
     a rendered image of env 0 at every step."""
     states, goals = envs.reset(multi_goal=multi_goal)
+    single_goals = envs.single_goals.copy()
     observations, actions = [states], []
     success = np.zeros(envs.num_envs, bool)
     single_goal_success = np.zeros(envs.num_envs, bool)
@@ -592,8 +602,8 @@ def collect_episodes(envs: tasks.Envs, act: Callable[[np.ndarray, np.ndarray, in
         success |= reached
         single_goal_success |= envs.reached_single_goal(states)
         min_distance = np.minimum(min_distance, np.linalg.norm(goals - states, axis=-1))
-    return Episodes(np.stack(observations, 1), np.stack(actions, 1), goals, success, single_goal_success,
-                    min_distance)
+    return Episodes(np.stack(observations, 1), np.stack(actions, 1), goals, single_goals, success,
+                    single_goal_success, min_distance)
 
 
 def eval_metrics(task: tasks.Task, envs: tasks.Envs, episodes: Episodes) -> dict:

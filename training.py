@@ -65,10 +65,11 @@ def lagged_sample(policies: tuple[Params, ...], goals: jax.Array, states: jax.Ar
     policy sees the float32 states the buffer stores."""
     num_envs = states.shape[0]
     states = states.astype(jnp.float32)
-    actions = jnp.zeros_like(states)
+    actions = None
     for lag, params in enumerate(policies):
         group = np.arange(lag, num_envs, len(policies))
         sampled, _ = sample_action(params, states[group], goals[group], jax.random.fold_in(key, lag))
+        actions = jnp.zeros((num_envs, sampled.shape[1]), sampled.dtype) if actions is None else actions
         actions = actions.at[group].set(sampled)
     return actions
 
@@ -118,8 +119,8 @@ def maze_episodes(envs: tasks.PointMaze, start: np.ndarray, goals: np.ndarray, s
     distance = np.linalg.norm(goals[:, None] - observations, axis=-1)  # (N, T + 1)
     single_goal_distance = np.linalg.norm(envs.single_goals[:, None] - observations, axis=-1)
     radius = envs.task.success_radius
-    return Episodes(observations, actions.transpose(1, 0, 2), goals, (distance[:, 1:] < radius).any(1),
-                    (single_goal_distance[:, 1:] < radius).any(1), distance.min(1))
+    return Episodes(observations, actions.transpose(1, 0, 2), goals, envs.single_goals.copy(),
+                    (distance[:, 1:] < radius).any(1), (single_goal_distance[:, 1:] < radius).any(1), distance.min(1))
 
 
 def seed_slice(tree: Any, g: int) -> Any:
@@ -360,6 +361,11 @@ class SeedRun:
         self.counters = Counters(next_eval=config.eval_every, next_checkpoint=config.checkpoint_every)
         if resume:
             saved, meta = rundir.read_checkpoint(self.run_dir)
+            if "['buffer'].single_goals" not in saved:  # written before each episode's s* was stored
+                if config.explore == "multi" and config.actor_goals == "single":
+                    raise ValueError("the checkpoint predates the episodes' stored s*, which --actor-goals single "
+                                     "trains on under --explore multi; start the run afresh")
+                saved["['buffer'].single_goals"] = saved["['buffer'].commanded_goals"]  # equal, or never read
             # A checkpoint holds the stored episodes only; an older one, without their count, the whole buffer.
             stored = init_buffer(meta.get("stored_episodes", capacity), task.episode_length, task.obs_dim,
                                  task.action_dim)
@@ -566,7 +572,7 @@ class Learner:
     def add(self, rounds: list[Episodes]) -> None:
         self.buffer = add_episodes_group(self.buffer, *(
             jnp.asarray(np.stack([getattr(r, name) for r in rounds]), jnp.float32)
-            for name in ("observations", "actions", "commanded_goals")))
+            for name in ("observations", "actions", "commanded_goals", "single_goals")))
 
     def catch_up(self, env_steps: int) -> tuple[Params, ...]:
         """``updates_per_env_step`` updates per env step, in fused calls of ``updates_per_call`` (the remainder

@@ -49,7 +49,7 @@ import tasks
 # %%
 config = sm.make_config("default", actor_goals="mixed")
 batch = sm.Batch(*(np.arange(8, dtype=np.float32)[:, None] * np.ones((1, 2), np.float32) + k
-                   for k in (0.0, 0.0, 100.0, 200.0)))
+                   for k in (0.0, 0.0, 100.0, 200.0, 200.0)))  # s, a, future, commanded goal, s*
 states, distinct_goals, rows = sm.actor_goals(batch, config)  # row k is asked to reach distinct_goals[rows[k]]
 goals = distinct_goals[rows]  # the 2B goals written out; the critic computes ψ once per distinct goal
 print("states:", np.asarray(states[:, 0]))
@@ -59,16 +59,16 @@ assert np.array_equal(goals[:8], batch.future_state) and np.array_equal(goals[8:
 assert not np.isin(np.asarray(batch.commanded_goal), np.asarray(goals)).any()  # s* (here 200 + i) is not a goal
 
 # %% [markdown]
-# The default preset asks every row for its episode's commanded goal instead, $s^*$ on a single-goal run
-# (`actor_goals="single"`): the actor then maximises the similarity to $s^*$ alone, the reading of Bastankhah
-# et al. (2026). At the default's scale, with 64-64 networks, this, the bounded critic and a lower entropy
+# The default preset asks every row for its episode's $s^*$ instead (`actor_goals="single"`), stored with the
+# episode (on a single-goal run, the goal it was commanded): the actor then maximises the similarity to $s^*$
+# alone, the reading of Bastankhah et al. (2026). At the default's scale, with 64-64 networks, this, the bounded critic and a lower entropy
 # target solved 16 of 20 spiral seeds by 4M env steps where the mixed goals solved 3 of 10 by 8M (README,
 # "Status of the spiral").
 
 # %%
 states, distinct_goals, rows = sm.actor_goals(batch, sm.make_config("default"))
 print("single:", np.asarray(states[:, 0]), "->", np.asarray(distinct_goals[rows][:, 0]))
-assert np.array_equal(distinct_goals[rows], batch.commanded_goal) and len(states) == 8  # B rows, each asked for s*
+assert np.array_equal(distinct_goals[rows], batch.single_goal) and len(states) == 8  # B rows, each asked for s*
 
 # %% [markdown]
 # ## A short SGCRL run on the spiral

@@ -185,7 +185,8 @@ def test_a_checkpoint_holds_the_stored_episodes_not_the_buffer_capacity(tmp_path
 
 
 def test_a_checkpoint_of_the_whole_buffer_still_resumes_to_the_same_run(tmp_path):
-    """Older checkpoints hold the buffer at its full capacity, empty slots included, and no count of episodes."""
+    """Older checkpoints hold the buffer at its full capacity, empty slots included, no count of episodes and
+    no s* per episode (under single-goal collection, the commanded goals)."""
     config = open_config()
     training.train(config, tmp_path / "whole")
     stop_after_eight_rounds(config, tmp_path / "part")
@@ -195,7 +196,7 @@ def test_a_checkpoint_of_the_whole_buffer_still_resumes_to_the_same_run(tmp_path
         stored = arrays[f"['buffer'].{name}"]
         empty = np.zeros((capacity - len(stored), *stored.shape[1:]), stored.dtype)
         arrays[f"['buffer'].{name}"] = np.concatenate([stored, empty])
-    del meta["stored_episodes"]
+    del meta["stored_episodes"], arrays["['buffer'].single_goals"]
     np.savez(tmp_path / "part" / "checkpoint.npz", __meta__=np.array(json.dumps(meta)), **arrays)
     assert training.train(config, tmp_path / "part", resume=True)["finished"]
     assert rows_without_time(tmp_path / "part") == rows_without_time(tmp_path / "whole")

@@ -167,6 +167,21 @@ def test_multi_goal_bin_goals_lie_between_block_and_bin_in_the_air():
     assert np.all(goals[:, 4] >= states[:, 4] - 0.06) and np.all(goals[:, 4] <= 0.17)
 
 
+def test_a_multi_goal_box_episode_keeps_its_own_s_star_beside_its_sampled_goal():
+    """The box's s* moves with metaworld's target every episode; the single-goal actor ablation trains on it."""
+    import sgcrl_mini as sm
+
+    envs = BOX.make_envs(2, 4)
+    rng = np.random.default_rng(0)
+    single_goals = []
+    for _ in range(2):
+        batch = sm.collect_episodes(envs, lambda s, g, t: rng.uniform(-1, 1, (2, 4)), multi_goal=True)
+        assert np.allclose(batch.single_goals, [BOX.goal_state(env._target_pos) for env in envs.envs])
+        assert not np.allclose(batch.single_goals, batch.commanded_goals)
+        single_goals.append(batch.single_goals)
+    assert not np.allclose(*single_goals)
+
+
 def test_exploration_cells_are_1cm_of_object_xy():
     base = np.zeros(7)
     base[4:6] = (0.101, 0.701)

@@ -22,10 +22,10 @@ def small_config(**overrides):
 
 
 def random_batch(batch_size=16, obs_dim=2, seed=0, scale=11.0):
-    """Random rows with states and goals in [0, scale)^obs_dim (the spiral is 11 x 11)."""
+    """Random rows with states and goals (future, commanded, single) in [0, scale)^obs_dim (the spiral is 11 x 11)."""
     rng = np.random.default_rng(seed)
     arrays = [rng.uniform(0, scale, (batch_size, obs_dim)), rng.uniform(-1, 1, (batch_size, 2)),
-              rng.uniform(0, scale, (batch_size, obs_dim)), rng.uniform(0, scale, (batch_size, obs_dim))]
+              *(rng.uniform(0, scale, (batch_size, obs_dim)) for _ in range(3))]
     return sm.Batch(*(jnp.asarray(a, jnp.float32) for a in arrays))
 
 
@@ -51,13 +51,14 @@ def make_buffer(num_episodes=50, episode_length=10, capacity=None):
     observations = np.stack([e, k], -1).astype(np.float32)
     actions = np.stack([e[:, :-1], k[:, :-1]], -1).astype(np.float32)
     goals = np.stack([e[:, 0], -np.ones(num_episodes)], -1).astype(np.float32)
-    return sm.add_episodes(buffer, observations, actions, goals)
+    return sm.add_episodes(buffer, observations, actions, goals, goals - [0, 1])  # s* of episode e: (e, -2)
 
 
 def test_sampled_rows_pair_each_state_with_a_strictly_later_state_of_the_same_episode():
     batch = sm.sample_batch(make_buffer(), KEY, 4096, 0.99)
-    state, action, future, commanded = (np.asarray(x) for x in batch)
+    state, action, future, commanded, single = (np.asarray(x) for x in batch)
     assert np.array_equal(state[:, 0], future[:, 0]) and np.array_equal(state[:, 0], commanded[:, 0])
+    assert np.array_equal(state[:, 0], single[:, 0]) and np.all(commanded[:, 1] == -1) and np.all(single[:, 1] == -2)
     assert np.array_equal(state, action)  # a_t is stored with s_t
     assert np.all(future[:, 1] > state[:, 1]) and np.all(future[:, 1] <= 10)
     assert len(np.unique(state[:, 0])) == 50  # rows come from independently drawn episodes
@@ -158,6 +159,7 @@ def test_training_commands_s_star_in_every_episode_unless_explore_multi_and_eval
     assert int(buffer.size) == 24
     on_s_star = np.all(goals == task.single_goal.astype(np.float32), axis=1)
     assert on_s_star.all() if not multi else not on_s_star[8:].any()
+    assert np.array_equal(buffer.single_goals, np.tile(task.single_goal, (24, 1)).astype(np.float32))  # s* kept
 
 
 def test_evaluation_metrics_read_where_each_episode_ended_not_where_it_began():
@@ -168,8 +170,8 @@ def test_evaluation_metrics_read_where_each_episode_ended_not_where_it_began():
     path = np.linspace([5.5, 5.5], [10.2, 10.2], 101)
     observations = np.stack([path, path[::-1]]).astype(np.float32)
     observations[1, 0] = observations[0, 0]
-    episodes = sm.Episodes(observations, np.zeros((2, 100, 2)), np.full((2, 2), 10.0), np.array([True, False]),
-                           np.array([True, False]), np.array([0.3, 7.0]))
+    episodes = sm.Episodes(observations, np.zeros((2, 100, 2)), np.full((2, 2), 10.0), np.full((2, 2), 10.0),
+                           np.array([True, False]), np.array([True, False]), np.array([0.3, 7.0]))
     metrics = sm.eval_metrics(spiral, spiral.make_envs(2, 0), episodes)
     assert metrics == {"eval/success": 0.5, "eval/min_distance": 3.65, "eval/final_goal_distance_cells": 27.0}
 
@@ -372,10 +374,20 @@ def test_actor_goals_are_future_states_then_goals_rolled_by_one_row():
         assert np.array_equal(goals[rows][16 + i], batch.future_state[i - 1])
 
 
-def test_single_goal_actor_ablation_uses_the_commanded_goal():
+def test_single_goal_actor_ablation_uses_each_episodes_s_star_not_its_commanded_goal():
+    """Under multi-goal collection an episode's commanded goal is sampled; the ablation trains on s*, "the one
+    that is used for evaluation" (the random batch's commanded and single goals differ)."""
     batch = random_batch()
     states, goals, rows = sm.actor_goals(batch, small_config(actor_goals="single"))
-    assert np.array_equal(states, batch.state) and np.array_equal(goals[rows], batch.commanded_goal)
+    assert np.array_equal(states, batch.state) and np.array_equal(goals[rows], batch.single_goal)
+
+
+def test_an_episodes_s_star_defaults_to_its_commanded_goal():
+    """Single-goal collection commands s*: ``add_episodes`` without single goals stores the commanded ones."""
+    observations = np.zeros((2, 4, 2), np.float32)
+    commanded = np.array([[1.0, 2.0], [3.0, 4.0]], np.float32)
+    buffer = sm.add_episodes(sm.init_buffer(4, 3, 2, 2), observations, np.zeros((2, 3, 2)), commanded)
+    assert np.array_equal(buffer.single_goals[:2], commanded)
 
 
 @pytest.mark.parametrize("critic,energy", [("inner", "dot"), ("inner", "neg-l2"), ("monolithic", "dot")])

@@ -154,7 +154,7 @@ def test_the_loop_counts_the_first_episode_that_reached_s_star_not_its_sampled_g
     run = training.SeedRun(config, tmp_path / "run", resume=False)
     run.open_logs()
     observations = np.full((4, 51, 2), 0.5, np.float32)
-    run.record_round(sm.Episodes(observations, np.zeros((4, 50, 2), np.float32), np.zeros((4, 2), np.float32),
+    run.record_round(sm.Episodes(observations, np.zeros((4, 50, 2), np.float32), *np.zeros((2, 4, 2), np.float32),
                                  np.array([1, 0, 1, 0], bool), np.array([0, 0, 0, 1], bool), np.zeros(4)))
     assert run.counters.first_success_episode == 4 and run.counters.episodes == 4
     assert run.counters.window_successes == 2 and run.counters.env_steps == 200
