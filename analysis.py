@@ -68,11 +68,12 @@ def ablation_variants(base, varied: dict[str, list[str]]) -> dict[str, object]:
 
 
 def mean_se(values: list[float]) -> tuple[float | None, float | None]:
-    """Mean and standard error of the mean (sample std / sqrt(n)); None for no values, se 0 for one."""
+    """Mean and standard error of the mean (sample std / sqrt(n)); None for no values, and a None standard error
+    for one value (the sample std of one value is undefined)."""
     if not values:
         return None, None
     array = np.asarray(values, dtype=np.float64)
-    se = float(array.std(ddof=1) / math.sqrt(len(array))) if len(array) > 1 else 0.0
+    se = float(array.std(ddof=1) / math.sqrt(len(array))) if len(array) > 1 else None
     return float(array.mean()), se
 
 
@@ -95,6 +96,8 @@ def permutation_test(a: list[float], b: list[float], resamples: int = 100_000, s
     random relabelling of the seeds separates the means at least as far as the arms do. No distribution is
     assumed (ten seeds are too few to trust a t-test's normality); Monte Carlo, counting the seen labelling."""
     values = np.concatenate([np.asarray(a, np.float64), np.asarray(b, np.float64)])
+    if len(a) == 0 or len(b) == 0 or not np.isfinite(values).all():
+        raise ValueError(f"a permutation test needs finite values in both arms; got {list(a)} and {list(b)}")
     seen = abs(np.mean(a) - np.mean(b))
     labels = np.random.default_rng(seed).permuted(np.tile(np.arange(len(values)) < len(a), (resamples, 1)), axis=1)
     gaps = np.abs((labels @ values) / len(a) - (~labels @ values) / len(b))
@@ -102,17 +105,30 @@ def permutation_test(a: list[float], b: list[float], resamples: int = 100_000, s
 
 
 def read_run(run_dir: Path) -> dict:
-    """A run's summary (None while it is still running) and its learning curve (empty before its first row,
-    or before a group's worker has reached this seed)."""
+    """A run's summary (None before its first; ``finished`` false in one stopped before its budget, kept while
+    it is resumed) and its learning curve (empty before its first row, or before a group's worker has reached
+    this seed)."""
     summary_path, metrics_path = run_dir / "summary.json", run_dir / "metrics.jsonl"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
     rows = [json.loads(line) for line in metrics_path.read_text().splitlines()] if metrics_path.exists() else []
     return {"summary": summary, "rows": rows}
 
 
+def read_ablation(directory: Path) -> tuple[dict, dict[str, list[dict]]]:
+    """An ablation directory's plan (``ablation.json``) and, per variant with any, its finished runs
+    (:func:`read_run`): a seed stopped before its budget, or still training, is left out."""
+    plan = json.loads((directory / "ablation.json").read_text())
+    runs = {variant: [run for seed in plan["seeds"]
+                      if (run := read_run(directory / variant / f"seed{seed}"))["summary"] is not None
+                      and run["summary"]["finished"]]
+            for variant in plan["variants"]}
+    return plan, {variant: found for variant, found in runs.items() if found}
+
+
 # A seed is "solved" once an evaluation of its greedy policy on s* reaches this success (RESULTS.md).
 SOLVED = 0.9
-# The critic's accuracy of a run: the mean of its last LATE_ROWS logged rows (each the mean over its updates).
+# The critic's accuracy of a run: the mean of its last LATE_ROWS logged rows (each row's, the mean over the last
+# fused call of updates before it).
 LATE_ROWS = 10
 
 
@@ -163,12 +179,13 @@ def summarize(runs_by_variant: dict[str, list[dict]]) -> dict:
 
 
 def curves(runs: list[dict], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Env steps, mean and standard error over seeds of ``key`` along the learning curve (cut to the shortest);
-    NaN, a gap in the line, where a seed logged none (the closest approach to an unreachable s*)."""
-    length = min(len(run["rows"]) for run in runs)
-    steps = np.array([row["env_steps"] for row in runs[0]["rows"][:length]])
-    values = np.array([series(run["rows"][:length], key) for run in runs])
-    se = values.std(axis=0, ddof=1) / math.sqrt(len(runs)) if len(runs) > 1 else np.zeros(length)
+    """Env steps, mean and standard error over seeds of ``key`` along the learning curve, at the env steps every
+    seed evaluated at (so cut to the shortest); NaN, a gap in the line, where a seed logged none (the closest
+    approach to an unreachable s*). One seed has no standard error: NaN, no band."""
+    common = set.intersection(*({row["env_steps"] for row in run["rows"]} for run in runs))
+    steps = np.array(sorted(common))
+    values = np.array([series([row for row in run["rows"] if row["env_steps"] in common], key) for run in runs])
+    se = values.std(axis=0, ddof=1) / math.sqrt(len(runs)) if len(runs) > 1 else np.full(len(steps), np.nan)
     return steps, values.mean(axis=0), se
 
 

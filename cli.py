@@ -443,8 +443,12 @@ def print_group_summary(summaries: list[Optional[dict]], out: Path) -> None:
         if summary is not None:
             table.add_row(*(str(summary.get(key)) for key in keys))
     console.print(table)
-    solved = [s for s in summaries if s is not None and (s["final_eval_success"] or 0) >= 0.9]
-    console.print(f"final evaluation success >= 0.9 in {len(solved)} of {len(summaries)} seeds")
+    import analysis
+
+    finished = [s for s in summaries if s is not None and s["finished"]]
+    solved = sum(s["best_eval_success"] >= analysis.SOLVED for s in finished)
+    console.print(f"solved (an evaluation with success >= {analysis.SOLVED}) in {solved} of {len(finished)} "
+                  f"finished seeds" + (f", {len(summaries)} in all" if len(finished) < len(summaries) else ""))
 
 
 @app.command()
@@ -634,7 +638,10 @@ def p_value(p: float) -> str:
 
 
 def pm(mean: Optional[float], se: Optional[float], digits: int = 2) -> str:
-    return "-" if mean is None else f"{mean:.{digits}f} ± {se:.{digits}f}"
+    """mean ± s.e.; one value has no standard error."""
+    if mean is None:
+        return "-"
+    return f"{mean:.{digits}f} (one seed)" if se is None else f"{mean:.{digits}f} ± {se:.{digits}f}"
 
 
 @app.command()
@@ -651,11 +658,7 @@ def plot(
     for directory in dirs:
         target = out if out is not None else directory / "plot.png"
         if (directory / "ablation.json").exists():
-            plan = json.loads((directory / "ablation.json").read_text())
-            runs = {variant: [analysis.read_run(directory / variant / f"seed{seed}") for seed in plan["seeds"]
-                              if (directory / variant / f"seed{seed}" / "summary.json").exists()]
-                    for variant in plan["variants"]}
-            runs = {variant: found for variant, found in runs.items() if found}
+            plan, runs = analysis.read_ablation(directory)
             if not runs:
                 fail(f"{directory} holds no finished run yet")
             analysis.plot_comparison(runs, target, title=f"{plan['task']}: {directory.resolve().name}")

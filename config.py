@@ -50,7 +50,7 @@ class Config:
                                        "the paper states no budget, the release's default is 8M).")
     num_envs: int = _param(4, "Parallel environments collecting in lockstep (the release runs 4 actors).")
     actor_lag: int = _param(0, "Emulate asynchronous actors: env i collects with the policy of i mod "
-                               "(actor_lag + 1) rounds ago.")
+                               "(actor_lag + 1) rounds (with --refresh-every, refreshes) ago.")
     explore: str = _param("single", "Goal of each exploration episode: 'single' = s* (SGCRL), 'multi' = sampled.")
     actor_goals: str = _param("mixed", "Actor-loss goals: 'mixed' = half future, half rolled; 'single' = s*.")
     critic: str = _param("inner", "Critic: 'inner' = φ(s,a)·ψ(g); 'monolithic' = one MLP Q(s,a,g).")

@@ -12,8 +12,9 @@ Read next to the paper (``single_goal_crl.tex``). The sections follow it:
 6. One pure, jitted update of ``(state, batch, key)``; K of them fused with ``lax.scan``.
 7. Alg. ``alg:ours``: collect with the single goal s*, update, evaluate on s*.
 
-This file is the paper and nothing else. The loop that runs Alg. 1 for a group of seeds at once, with its
-logs, checkpoints and counters, is ``training.py``; the SAC and SAC + HER baselines are ``baselines.py``.
+This file is the paper, with the options above that bound or deepen its critic. The loop that runs Alg. 1 for a
+group of seeds at once, with its logs, checkpoints and counters, is ``training.py``; the SAC and SAC + HER
+baselines are ``baselines.py``.
 
 The one idea of the paper is in ``collect_episodes``: every exploration episode is commanded with the same
 hard goal s*. That goal never enters a loss: the critic learns from future states of the agent's own episodes,
@@ -582,7 +583,7 @@ def collect_episodes(envs: tasks.Envs, act: Callable[[np.ndarray, np.ndarray, in
 
     This is the line of Alg. 1 that makes SGCRL: unless ``multi_goal``, every env is commanded with s*.
     ``perturb = (t, deltas)`` moves each env's object by ``deltas[i]`` just before step t; ``frames`` collects
-    a rendered image of env 0 at every step."""
+    a rendered image of env 0 at every state, the last one included (T + 1)."""
     states, goals = envs.reset(multi_goal=multi_goal)
     single_goals = envs.single_goals.copy()
     observations, actions = [states], []
@@ -602,6 +603,8 @@ def collect_episodes(envs: tasks.Envs, act: Callable[[np.ndarray, np.ndarray, in
         success |= reached
         single_goal_success |= envs.reached_single_goal(states)
         min_distance = np.minimum(min_distance, np.linalg.norm(goals - states, axis=-1))
+    if frames is not None:
+        frames.append(envs.render())
     return Episodes(np.stack(observations, 1), np.stack(actions, 1), goals, single_goals, success,
                     single_goal_success, min_distance)
 

@@ -1,4 +1,4 @@
-"""The worlds SGCRL explores: point mazes.
+"""The worlds SGCRL explores: point mazes, and the Meta-World Sawyer tasks (bin, box, peg; below).
 
 A point maze is a 2-D point in continuous cell units, ``state = (row, col)``, moving through a grid of walls
 (``walls[row, col] == 1``). It is the "point_Spiral11x11" environment of the paper's Fig. `fig:envs`.

@@ -179,7 +179,7 @@ def collect_round(envs: list[tasks.Envs], mode: str, multi_goal: bool, policies:
                 own = [seed_slice(p, g) for p in current["policies"]]
                 return lagged_actions(own, step_keys[g], s, goal, t)
             return sampled
-        if refresh is not None and len(envs) > 1:
+        if stretch < T and len(envs) > 1:
             raise ValueError("refresh_every on a simulator task runs groups of one seed")
         return [collect_episodes(seed_envs, act(g), multi_goal) for g, seed_envs in enumerate(envs)]
 

@@ -29,7 +29,7 @@ REACHABLE = 47  # the impossible maze's cells reachable from (0, 0) (tests/test_
 
 def mean_se(values: list[float]) -> str:
     mean, se = analysis.mean_se(values)
-    return "-" if mean is None else f"{mean:.1f} ± {se:.1f}"
+    return "-" if mean is None else f"{mean:.1f}" + ("" if se is None else f" ± {se:.1f}")
 
 
 def variant_facts(variant_dir: Path, seeds: list[int], fractions=(0.1, 0.25, 0.5, 1.0)) -> dict:

@@ -100,11 +100,18 @@ def similarity_range(values: list) -> str:
     return f"{statistics.median(values):,.0f} ({min(values):,.0f}-{max(values):,.0f})"
 
 
-def median_or_dash(values: list, count: int) -> str:
-    """Median with missing values counted as slowest; '-' when fewer than half the seeds have a value."""
+def median_or_dash(values: list, count: int, missing_slowest: bool = True) -> str:
+    """Median with missing values counted as slowest (a time never reached), or with ``missing_slowest`` false
+    left out (a count at a budget a run did not reach); '-' when half the seeds or fewer have a value."""
     if 2 * len(values) <= count:
         return "-"
-    return f"{statistics.median(sorted(values) + [float('inf')] * (count - len(values))):,.0f}"
+    missing = [float("inf")] * (count - len(values)) if missing_slowest else []
+    return f"{statistics.median(sorted(values) + missing):,.0f}"
+
+
+def mean_pm(values: list) -> str:
+    mean, se = mean_se(values)
+    return "-" if mean is None else f"{mean:.2f}" + ("" if se is None else f" ± {se:.2f}")
 
 
 def main(paths: list[str], at: float = float("inf")) -> None:
@@ -125,7 +132,7 @@ def main(paths: list[str], at: float = float("inf")) -> None:
         if i == 0:
             first = (len(solved), n)
         p = "-" if i == 0 else f"{fisher_exact(len(solved), n, *first):.2f}"
-        cells = "/".join(median_or_dash([f["cells"][k] for f in facts if f["cells"][k] is not None], n)
+        cells = "/".join(median_or_dash([f["cells"][k] for f in facts if f["cells"][k] is not None], n, False)
                          for k in (1, 2, 4, "end"))
         steps = f"{min(f['env_steps'] for f in facts) / 1e6:.2f}M"
         reached = sum(f["first_success_episode"] is not None for f in facts)
@@ -133,7 +140,7 @@ def main(paths: list[str], at: float = float("inf")) -> None:
                           f"{len(solved)}/{n}",
                           f"{low:.2f}-{high:.2f}", p,
                           f"{sum(f['stays_solved'] for f in facts)}/{n}",
-                          "{:.2f} ± {:.2f}".format(*mean_se([f["late_eval_success"] for f in facts])),
+                          mean_pm([f["late_eval_success"] for f in facts]),
                           median_or_dash([f["solved_at"] for f in solved], n),
                           median_or_dash([f["first_success_episode"] for f in facts
                                           if f["first_success_episode"] is not None], n), cells,

@@ -94,7 +94,7 @@ def test_every_variant_takes_a_real_update(axis, value):
 
 def test_mean_and_standard_error():
     assert analysis.mean_se([1.0, 2.0, 3.0, 6.0]) == (3.0, pytest.approx(np.std([1, 2, 3, 6], ddof=1) / 2))
-    assert analysis.mean_se([4.0]) == (4.0, 0.0)
+    assert analysis.mean_se([4.0]) == (4.0, None)  # one value: no sample std
     assert analysis.mean_se([]) == (None, None)
 
 
@@ -196,6 +196,36 @@ def test_a_curve_has_a_gap_where_the_seeds_logged_no_value_not_a_zero():
     steps, mean, se = analysis.curves(runs, "d")
     assert steps.tolist() == [100, 200] and np.isnan(mean[0]) and np.isnan(se[0])
     assert mean[1] == 4.0 and se[1] == pytest.approx(1.0)
+
+
+def test_curves_line_seeds_up_by_env_steps_and_keep_the_steps_all_of_them_reached():
+    runs = [{"rows": [{"env_steps": s, "d": s / 10} for s in (10, 20, 30, 40)]},
+            {"rows": [{"env_steps": s, "d": s / 10 + 1} for s in (20, 40, 60, 80)]}]
+    steps, mean, se = analysis.curves(runs, "d")
+    assert steps.tolist() == [20, 40] and mean.tolist() == [2.5, 4.5]
+    one = analysis.curves(runs[:1], "d")
+    assert one[0].tolist() == [10, 20, 30, 40] and np.isnan(one[2]).all()  # one seed: no band
+
+
+def test_the_permutation_test_refuses_missing_values_and_empty_arms():
+    for a, b in (([1.0, 2.0, float("nan")], [3.0, 4.0, 5.0]), ([], [1.0, 2.0])):
+        with pytest.raises(ValueError, match="finite values in both arms"):
+            analysis.permutation_test(a, b)
+
+
+def test_an_ablation_is_read_without_its_stopped_or_running_seeds(tmp_path):
+    """What `plot` and the results see of an ablation: seed 1 of 'a' was stopped (Ctrl-C), seed 0 of 'b' has
+    no summary yet."""
+    (tmp_path / "ablation.json").write_text(json.dumps({"seeds": [0, 1], "variants": {"a": {}, "b": {}}}))
+    for variant, seed, finished in (("a", 0, True), ("a", 1, False), ("b", 0, None), ("b", 1, True)):
+        run = tmp_path / variant / f"seed{seed}"
+        run.mkdir(parents=True)
+        (run / "metrics.jsonl").write_text(json.dumps({"env_steps": 100}) + "\n")
+        if finished is not None:
+            (run / "summary.json").write_text(json.dumps({"seed": seed, "finished": finished}))
+    plan, runs = analysis.read_ablation(tmp_path)
+    assert {variant: [run["summary"]["seed"] for run in found] for variant, found in runs.items()} == \
+        {"a": [0], "b": [1]}
 
 
 def test_ablate_runs_end_to_end_and_plot_reads_it(tmp_path):

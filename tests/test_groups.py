@@ -128,6 +128,9 @@ def test_worker_processes_give_the_numbers_of_one_process(tmp_path, reference):
     assert result.returncode == 0, result.stderr
     assert "2 group(s) of at most 2 seeds on 2 local worker(s)" in result.stdout
     assert_same_seeds(tmp_path / "two", reference, range(4))
+    summaries = [json.loads((reference / f"seed{seed}" / "summary.json").read_text()) for seed in range(4)]
+    solved = sum(s["best_eval_success"] >= 0.9 for s in summaries)  # ablate's and RESULTS.md's rule
+    assert f"solved (an evaluation with success >= 0.9) in {solved} of 4 finished seeds" in result.stdout
 
 
 def test_a_killed_group_resumes_to_the_rows_of_the_uninterrupted_one(tmp_path, reference):

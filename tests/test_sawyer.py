@@ -207,6 +207,23 @@ def test_a_resumed_sawyer_run_replays_the_uninterrupted_one(tmp_path):
         assert (tmp_path / "part" / log).read_text() == (tmp_path / "whole" / log).read_text()
 
 
+def test_a_group_of_sawyer_seeds_trains_each_seed_as_alone(tmp_path):
+    """The command line runs one Sawyer seed per process; the Python API may group them (without refresh_every)."""
+    import dataclasses
+
+    import sgcrl_mini as sm
+    import training
+
+    config = sm.make_config("default", task="sawyer-bin", env_steps=600, num_envs=2, hidden=(16, 16),
+                            batch_size=32, warmup_steps=300, eval_every=300, eval_episodes=1)
+    seeds = [dataclasses.replace(config, seed=seed) for seed in (0, 1)]
+    training.train_group(seeds, [tmp_path / "seed0", tmp_path / "seed1"])
+    training.train(seeds[1], tmp_path / "alone")
+    for log in ("episodes.csv", "trajectories.jsonl"):
+        assert (tmp_path / "seed1" / log).read_text() == (tmp_path / "alone" / log).read_text()
+    assert (tmp_path / "seed0" / "episodes.csv").read_text() != (tmp_path / "seed1" / "episodes.csv").read_text()
+
+
 def gl_available():
     return bool(ctypes.util.find_library("OSMesa") or ctypes.util.find_library("EGL"))
 
@@ -245,7 +262,7 @@ def test_sawyer_smoke_run_trains_evaluates_perturbs_and_renders(tmp_path):
     from PIL import Image
 
     with Image.open(gif) as image:
-        assert image.size == (240, 240) and image.n_frames == 150
+        assert image.size == (240, 240) and image.n_frames == 151  # s_0 ... s_T
 
 
 @pytest.fixture(scope="module")
