@@ -78,7 +78,7 @@ if can_render:
     gif = Path(tempfile.mkdtemp()) / "random_rollout.gif"
     analysis.frames_gif(frames[:: 5 if CI else 1], gif)
     print(f"wrote {gif} ({len(frames)} frames of {frames[0].shape[1]}x{frames[0].shape[0]} pixels)")
-    assert len(frames) == bin_task.episode_length and gif.read_bytes()[:6] == b"GIF89a"
+    assert len(frames) == bin_task.episode_length + 1 and gif.read_bytes()[:6] == b"GIF89a"  # s_0 ... s_T
     display(Image(filename=gif))
 
 # %% [markdown]
