@@ -69,43 +69,36 @@ def init_buffer(capacity: int, episode_length: int, obs_dim: int, action_dim: in
     )
 
 
+# The arrays an EpisodeBuffer (and Episodes) holds per episode, in the order add_episodes takes them.
+EPISODE_ARRAYS = ("observations", "actions", "commanded_goals", "single_goals")
+
+
 @partial(jax.jit, donate_argnums=0)
 def add_episodes(buffer: EpisodeBuffer, observations, actions, commanded_goals, single_goals=None) -> EpisodeBuffer:
     """Store N whole episodes, overwriting the oldest when full. observations: (N, T+1, obs_dim). ``single_goals``
     (each episode's s*) are the commanded goals if left out, as they are under single-goal collection."""
     single_goals = commanded_goals if single_goals is None else single_goals
-    capacity = buffer.observations.shape[0]
-    slots = (buffer.insert_at + jnp.arange(observations.shape[0])) % capacity
-    return EpisodeBuffer(
-        observations=buffer.observations.at[slots].set(observations),
-        actions=buffer.actions.at[slots].set(actions),
-        commanded_goals=buffer.commanded_goals.at[slots].set(commanded_goals),
-        single_goals=buffer.single_goals.at[slots].set(single_goals),
-        size=jnp.minimum(buffer.size + observations.shape[0], capacity),
-        insert_at=(buffer.insert_at + observations.shape[0]) % capacity,
-    )
+    new = dict(zip(EPISODE_ARRAYS, (observations, actions, commanded_goals, single_goals)))
+    count, capacity = observations.shape[0], buffer.observations.shape[0]
+    slots = (buffer.insert_at + jnp.arange(count)) % capacity
+    return buffer._replace(**{name: getattr(buffer, name).at[slots].set(new[name]) for name in EPISODE_ARRAYS},
+                           size=jnp.minimum(buffer.size + count, capacity),
+                           insert_at=(buffer.insert_at + count) % capacity)
 
 
 def stored_episodes(buffer: EpisodeBuffer) -> EpisodeBuffer:
     """The buffer without its empty slots, as a checkpoint holds it: arrays of ``size`` episodes. The ring fills
     slots 0, 1, ... and overwrites only once full, so the stored episodes are always the first ``size`` slots."""
     size = int(buffer.size)
-    return buffer._replace(observations=buffer.observations[:size], actions=buffer.actions[:size],
-                           commanded_goals=buffer.commanded_goals[:size], single_goals=buffer.single_goals[:size])
+    return buffer._replace(**{name: getattr(buffer, name)[:size] for name in EPISODE_ARRAYS})
 
 
 def restore_buffer(stored: EpisodeBuffer, empty: EpisodeBuffer) -> EpisodeBuffer:
     """Inverse of ``stored_episodes``: the stored episodes back in the first slots of ``empty``, a buffer of
     full capacity from ``init_buffer``, so that the empty slots are the same zeros as before."""
     size = stored.observations.shape[0]
-    return EpisodeBuffer(
-        observations=empty.observations.at[:size].set(stored.observations),
-        actions=empty.actions.at[:size].set(stored.actions),
-        commanded_goals=empty.commanded_goals.at[:size].set(stored.commanded_goals),
-        single_goals=empty.single_goals.at[:size].set(stored.single_goals),
-        size=stored.size,
-        insert_at=stored.insert_at,
-    )
+    return empty._replace(**{name: getattr(empty, name).at[:size].set(getattr(stored, name))
+                             for name in EPISODE_ARRAYS}, size=stored.size, insert_at=stored.insert_at)
 
 
 def future_offsets(key: jax.Array, horizon: jax.Array, gamma: float) -> jax.Array:

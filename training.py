@@ -27,9 +27,9 @@ import rundir
 import sgcrl_mini as sm
 import tasks
 from config import Config
-from sgcrl_mini import (EpisodeBuffer, Episodes, Params, TrainState, add_episodes, collect_episodes, eval_metrics,
-                        finite_or_none, goal_similarity, greedy_action, init_buffer, policy_greedy, policy_sample,
-                        restore_buffer, sample_action, stored_episodes)
+from sgcrl_mini import (EPISODE_ARRAYS, EpisodeBuffer, Episodes, Params, TrainState, add_episodes, collect_episodes,
+                        eval_metrics, finite_or_none, goal_similarity, greedy_action, init_buffer, policy_greedy,
+                        policy_sample, restore_buffer, sample_action, stored_episodes)
 
 
 def init_train_state(key: jax.Array, config: Config, obs_dim: int, action_dim: int) -> TrainState:
@@ -572,7 +572,7 @@ class Learner:
     def add(self, rounds: list[Episodes]) -> None:
         self.buffer = add_episodes_group(self.buffer, *(
             jnp.asarray(np.stack([getattr(r, name) for r in rounds]), jnp.float32)
-            for name in ("observations", "actions", "commanded_goals", "single_goals")))
+            for name in EPISODE_ARRAYS))
 
     def catch_up(self, env_steps: int) -> tuple[Params, ...]:
         """``updates_per_env_step`` updates per env step, in fused calls of ``updates_per_call`` (the remainder
