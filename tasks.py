@@ -340,6 +340,11 @@ BIN_GOAL = np.array([0.12, 0.70, 0.02])  # a true constant
 OBJECT_XY_LOW, OBJECT_XY_HIGH, CELL_SIZE = np.array([-0.5, 0.2]), np.array([0.5, 1.1]), 0.01
 
 
+def fmt(vector) -> str:
+    """(0.12, 0.70, 0.02): a vector as a table prints it."""
+    return "(" + ", ".join(f"{x:.2f}" for x in np.ravel(vector)) + ")"
+
+
 @dataclass(frozen=True)
 class SawyerTask:
     """A Meta-World v3 task in the paper's layout."""
@@ -363,7 +368,13 @@ class SawyerTask:
 
     @property
     def goal(self) -> str:
-        return "(0.12, 0.70, 0.02)" if self.kind == "bin" else "metaworld's target, per episode"
+        """The whole s*, as :meth:`goal_state` builds it: [hand, gripper, object (, lid quaternion)]."""
+        if self.kind == "bin":
+            hand, _, obj = np.split(self.goal_state(BIN_GOAL), [3, 4])
+            return f"hand {fmt(hand)}, gripper {GRIPPER_GOAL}, object {fmt(obj)}"
+        lid = f", lid {fmt(BOX_QUAT_GOAL)}" if self.kind == "box" else ""
+        return (f"hand at the target + {fmt(self.hand_offset)}, gripper {GRIPPER_GOAL}, object at metaworld's target "
+                f"(per episode){lid}")
 
     @property
     def num_cells(self) -> int:

@@ -3,6 +3,7 @@
 import ctypes.util
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -62,6 +63,17 @@ def test_goals_are_the_papers_ideal_final_states(resets):
     peg_hole = resets["sawyer-peg"][2][:, 4:7]
     assert np.all((-0.32 <= peg_hole[:, 0]) & (peg_hole[:, 0] <= -0.22))
     assert np.all((0.4 <= peg_hole[:, 1]) & (peg_hole[:, 1] <= 0.7))
+
+
+def test_the_task_list_prints_the_whole_s_star(resets):
+    """`sgcrl-mini tasks` shows every part of s*: the bin's numbers are the env's goal, the others' offsets theirs."""
+    numbers = [float(x) for x in re.findall(r"-?\d+\.\d+", BIN.goal)]
+    assert np.allclose(numbers, resets["sawyer-bin"][2][0], atol=0.005)
+    for task in (BOX, PEG):
+        goal = resets[task.name][2][0]
+        printed = [float(x) for x in re.findall(r"-?\d+\.\d+", task.goal)]
+        assert np.allclose(printed[:4], [*(goal[:3] - goal[4:7]), goal[3]], atol=0.005)
+        assert np.allclose(printed[4:], goal[7:], atol=0.005)  # the box's lid; nothing for the peg
 
 
 def placed(task, object_offset, quat_offset=0.0):
