@@ -12,7 +12,7 @@ import itertools
 import json
 import math
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
@@ -89,6 +89,19 @@ def fisher_exact(solved_a: int, n_a: int, solved_b: int, n_b: int) -> float:
     seen = probability(solved_a)
     tables = range(max(0, solved - n_b), min(n_a, solved) + 1)
     return min(1.0, sum(p for p in map(probability, tables) if p <= seen * (1 + 1e-7)))
+
+
+def mcnemar_exact(success_a: Sequence[bool], success_b: Sequence[bool]) -> float:
+    """Two-sided p-value of the exact McNemar test that paired episodes (the same starts, two conditions) succeed
+    at the same rate: only the pairs that differ count, and under the null the k of those n where a alone
+    succeeded is Binomial(n, 1/2); p is twice the smaller tail, at most 1 (9/10 against 2/10 with the 7
+    differing pairs all one way: p = 2 / 2^7 = 0.016; no pair differing: p = 1)."""
+    if len(success_a) != len(success_b):
+        raise ValueError(f"McNemar's test pairs episodes: got {len(success_a)} and {len(success_b)}")
+    only_a = sum(bool(a) and not bool(b) for a, b in zip(success_a, success_b))
+    only_b = sum(bool(b) and not bool(a) for a, b in zip(success_a, success_b))
+    n, k = only_a + only_b, min(only_a, only_b)
+    return min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n)
 
 
 def permutation_test(a: list[float], b: list[float], resamples: int = 100_000, seed: int = 0) -> float:
@@ -435,16 +448,16 @@ def evaluate_run(run_dir: Path, episodes: int, seed: int, perturb: str | None = 
         step = 0 if perturb == "static" else task.perturb_step
         rollout["perturb"] = (step, rng.uniform(0.0, 0.05, size=(episodes, 3)))
     frames = [] if render else None
-    metrics, first_episode = sm.evaluate(policy_params, task, envs, frames=frames, **rollout)
-    successes = round(metrics["eval/success"] * episodes)
+    metrics, evaluated = sm.evaluate(policy_params, task, envs, frames=frames, **rollout)
+    successes = int(evaluated.success.sum())
     low, high = wilson_interval(successes, episodes)
     if video is not None:
         if render:
             frames_gif(frames, video)
         else:
-            maze_gif(task, first_episode, video)
+            maze_gif(task, evaluated.observations[0], video)
     return {"task": task.name, "episodes": episodes, "successes": successes, "success_rate": successes / episodes,
-            "ci95": [low, high], "perturb": perturb, **metrics}
+            "ci95": [low, high], "perturb": perturb, "episode_success": evaluated.success.tolist(), **metrics}
 
 
 def frames_gif(frames: list[np.ndarray], path: Path, fps: int = 25) -> None:

@@ -680,7 +680,8 @@ def evaluate(
     perturb: Optional[str] = typer.Option(None, help="Sawyer tasks: 'static' (object moved at the start), "
                                                      "'dynamic' (at t = 20 box, 50 peg and bin), or 'all': "
                                                      "unperturbed, static and dynamic on the same episodes, "
-                                                     "each perturbed one with Fisher's p against unperturbed."),
+                                                     "each perturbed one with McNemar's exact p against "
+                                                     "unperturbed."),
     video: Optional[Path] = typer.Option(None, help="Write the first episode as a GIF here."),
 ) -> None:
     """Run the saved deterministic policy on the single goal and report its success rate with a 95% interval."""
@@ -703,8 +704,8 @@ def evaluate(
         line = (f"{result['task']}: success {result['successes']}/{episodes} = {result['success_rate']:.2f} "
                 f"(95% interval {low:.2f}-{high:.2f})" + (f", perturbation {kind}" if kind else ""))
         if perturb == "all" and kind:
-            p = analysis.fisher_exact(result["successes"], episodes, results[0]["successes"], episodes)
-            line += f", p = {p:.2g} against unperturbed"
+            p = analysis.mcnemar_exact(result["episode_success"], results[0]["episode_success"])
+            line += f", p = {p:.2g} against unperturbed (McNemar, paired episodes)"
         console.print(line, soft_wrap=True)  # one line per evaluation, whatever the width
     if video is not None:
         console.print(f"wrote {video}")

@@ -612,14 +612,14 @@ def eval_metrics(task: tasks.Task, envs: tasks.Envs, episodes: Episodes) -> dict
     }
 
 
-def evaluate(policy_params: Params, task: tasks.Task, envs: tasks.Envs, **rollout) -> tuple[dict, np.ndarray]:
+def evaluate(policy_params: Params, task: tasks.Task, envs: tasks.Envs, **rollout) -> tuple[dict, Episodes]:
     """Success of one deterministic policy tanh(mean), commanded with s*, stepped from
     Python; ``rollout`` (perturbations, frames) goes to ``collect_episodes``. Returns the metrics and the
-    states of the first episode, (T + 1, obs_dim). The training loop evaluates a group with
-    ``collect_round(..., 'greedy')``, which gives the same episodes."""
+    episodes (their ``success`` per episode, their states ``observations``, (N, T + 1, obs_dim)). The training
+    loop evaluates a group with ``collect_round(..., 'greedy')``, which gives the same episodes."""
     episodes = collect_episodes(envs, lambda s, g, t: policy_greedy(policy_params, s, g), multi_goal=False,
                                 **rollout)
-    return eval_metrics(task, envs, episodes), episodes.observations[0]
+    return eval_metrics(task, envs, episodes), episodes
 
 
 def finite_or_none(value: float) -> float | None:

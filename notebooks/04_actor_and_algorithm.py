@@ -180,7 +180,8 @@ assert evals["eval_success"][-1] >= 0.9  # the episodes led, the greedy policy f
 # %%
 config, params = training.load_policy(run_dir)
 action = np.asarray(sm.policy_greedy(params, np.array([spiral.start]), np.array([spiral.goal])))[0]
-metrics, path = sm.evaluate(params, spiral, spiral.make_envs(1, seed=0))
+metrics, evaluated = sm.evaluate(params, spiral, spiral.make_envs(1, seed=0))
+path = evaluated.observations[0]
 end = tuple(int(i) for i in tasks.cell_of(path[-1], spiral.walls.shape))
 print(f"greedy action at the start, commanded with s*: ({action[0]:+.2f}, {action[1]:+.2f}); the episode ends "
       f"in cell {end}, {metrics['eval/final_goal_distance_cells']:.0f} cells from s*")

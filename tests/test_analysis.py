@@ -115,6 +115,21 @@ def test_summary_counts_the_solved_seeds_with_their_interval_and_reads_the_criti
     assert analysis.summarize({"sac": sac})["sac"]["critic_accuracy"] is None
 
 
+def test_mcnemars_exact_test_counts_only_the_episodes_that_differ():
+    # 7 differing pairs all one way: 2 / 2^7 (the binomial test scipy.stats.binomtest(0, 7) gives 0.015625).
+    assert analysis.mcnemar_exact([True] * 9 + [False], [True] * 2 + [False] * 8) == pytest.approx(0.015625)
+    # 5 pairs differ, 4 one way and 1 the other: 2 (1 + 5) / 2^5 = 0.375, whatever the 100 agreeing pairs.
+    a, b = [True] * 4 + [False] + [True] * 50 + [False] * 50, [False] * 4 + [True] + [True] * 50 + [False] * 50
+    assert analysis.mcnemar_exact(a, b) == pytest.approx(0.375) == analysis.mcnemar_exact(b, a)
+    assert analysis.mcnemar_exact([True, False], [True, False]) == 1.0  # nothing differs
+    assert analysis.mcnemar_exact([True, False, True], [False, True, False]) == 1.0  # 2 against 1: p capped at 1
+    # The first's counts, 9/10 against 2/10, paired otherwise: one success shared, so 9 pairs differ, 8 to 1.
+    assert analysis.mcnemar_exact([True] * 9 + [False], [False] * 8 + [True, True]) == pytest.approx(
+        2 * (1 + 9) / 2**9)
+    with pytest.raises(ValueError, match="pairs episodes"):
+        analysis.mcnemar_exact([True], [True, False])
+
+
 def test_fishers_exact_test_matches_its_hypergeometric_tables():
     # Two-sided, summing the tables no likelier than the one seen (the reference values of scipy.stats.fisher_exact).
     assert analysis.fisher_exact(3, 10, 1, 10) == pytest.approx(0.5820433)

@@ -106,18 +106,21 @@ def test_bad_input_gets_one_line_and_exit_code_2(args, message, tmp_path):
     assert list(tmp_path.iterdir()) == []  # nothing written
 
 
-def test_eval_perturb_all_tests_each_perturbed_count_against_the_unperturbed_one(tmp_path, monkeypatch):
-    # Counts a real policy could give (the smoke test's tiny one scores 0 everywhere, where every p is 1).
+def test_eval_perturb_all_tests_each_perturbed_evaluation_against_the_unperturbed_one_pair_by_pair(
+        tmp_path, monkeypatch):
+    # Episodes a real policy could give (the smoke test's tiny one scores 0 everywhere, where every p is 1).
     from typer.testing import CliRunner
 
     import analysis
     import cli
 
-    counts = {None: 9, "static": 7, "dynamic": 2}
+    episode_success = {None: [True] * 9 + [False], "static": [False, False] + [True] * 7 + [False],
+                       "dynamic": [True, True] + [False] * 8}
 
     def evaluate_run(run, episodes, seed, perturb, video):
-        return {"task": "sawyer-peg", "successes": counts[perturb], "success_rate": counts[perturb] / episodes,
-                "ci95": analysis.wilson_interval(counts[perturb], episodes)}
+        successes = sum(episode_success[perturb])
+        return {"task": "sawyer-peg", "successes": successes, "success_rate": successes / episodes,
+                "ci95": analysis.wilson_interval(successes, episodes), "episode_success": episode_success[perturb]}
 
     monkeypatch.setattr(analysis, "evaluate_run", evaluate_run)
     (tmp_path / "config.json").write_text("{}")
@@ -127,9 +130,10 @@ def test_eval_perturb_all_tests_each_perturbed_count_against_the_unperturbed_one
     assert [line.split(": success ")[1].split(" ")[0] for line in lines] == ["9/10", "7/10", "2/10"]
     assert "p = " not in lines[0]
     for line, kind in zip(lines[1:], ["static", "dynamic"]):
-        p = analysis.fisher_exact(counts[kind], 10, counts[None], 10)
-        assert line.endswith(f", perturbation {kind}, p = {p:.2g} against unperturbed")
-    assert lines[2].endswith("p = 0.0055 against unperturbed")  # 2/10 against 9/10, not against 7/10 (0.07)
+        p = analysis.mcnemar_exact(episode_success[kind], episode_success[None])
+        assert line.endswith(f", perturbation {kind}, p = {p:.2g} against unperturbed (McNemar, paired episodes)")
+    assert ", p = 0.5 against" in lines[1]  # 2 pairs differ, both one way: 2 / 2^2
+    assert ", p = 0.016 against" in lines[2]  # 7 pairs differ, all one way: 2 / 2^7 (Fisher's 0.0055 unpaired)
 
 
 def test_resuming_a_group_with_other_seeds_is_refused_and_loses_nothing(tmp_path):

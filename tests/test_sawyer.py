@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 import tasks
-from analysis import fisher_exact
 
 ROOT = Path(__file__).parents[1]
 BIN, BOX, PEG = (tasks.get_task(name) for name in ("sawyer-bin", "sawyer-box", "sawyer-peg"))
@@ -265,7 +264,10 @@ def test_sawyer_smoke_run_trains_evaluates_perturbs_and_renders(tmp_path):
     assert lines[0] == each[0] and lines[1].startswith(each[1]) and lines[2].startswith(each[2])
     counts = [int(line.split("success ")[1].split("/")[0]) for line in lines]
     for line, count in zip(lines[1:], counts[1:]):
-        assert line.endswith(f", p = {fisher_exact(count, 2, counts[0], 2):.2g} against unperturbed")
+        if count == counts[0] in (0, 2):  # every pair agrees
+            assert line.endswith(", p = 1 against unperturbed (McNemar, paired episodes)")
+        else:
+            assert " against unperturbed (McNemar, paired episodes)" in line
     if not gl_available():
         pytest.skip("no OpenGL library for offscreen rendering (install libosmesa6)")
     gif = tmp_path / "box.gif"
