@@ -403,6 +403,115 @@ def plot_similarity(fig, task: tasks.MazeTask, maps: list[dict], rows: list[dict
 
 
 # --------------------------------------------------------------------------------------------------------------
+# The norms of the goal representations (the paper's appendix figure ``repr``)
+
+# The Sawyer views: a top view at the height of a block resting in a bin (its floor is 1 cm thick, its walls
+# 6 cm high) and a side view through the bins' centre line y = 0.70, over the object's reach (1 cm pixels).
+TOP_VIEW_Z, SIDE_VIEW_Y, VIEW_Z_RANGE = 0.03, 0.70, (0.0, 0.4)
+# bin-picking-v3's two bins (its model's geoms): centres (∓0.12, 0.70), 0.2 m square, walls 0.06 m high.
+BIN_CENTRES_X, BIN_Y, BIN_HALF_WIDTH, BIN_HEIGHT = (-0.12, 0.12), 0.70, 0.10, 0.06
+
+
+@dataclasses.dataclass(frozen=True)
+class PsiNormView:
+    """‖ψ(g)‖² over a grid of goals seen along one plane: ``values[i, j]`` at (``x[j]``, ``y[i]``)."""
+
+    title: str
+    xlabel: str
+    ylabel: str
+    x: np.ndarray  # (W,)
+    y: np.ndarray  # (H,)
+    values: np.ndarray  # (H, W)
+
+
+def view_goals(task: tasks.Task, view: str, resolution: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The axes and goals of one view. A maze's floor ("floor": x = col, y = row). A Sawyer task's goals as
+    the paper builds them: the hand and the object both at the point, the gripper at the grasp value 0.4 (a
+    box's lid upright); "top" spans the object's xy reach at z = 0.03, "side" its x and z at y = 0.70.
+    Returns x (W,), y (H,) and the goals (H, W, goal_dim)."""
+    if isinstance(task, tasks.MazeTask):
+        rows, cols = task.walls.shape
+        x, y = np.linspace(0, cols, resolution), np.linspace(0, rows, resolution)
+        return x, y, np.stack(np.meshgrid(y, x, indexing="ij"), -1)  # a maze state is (row, col)
+    low, high = tasks.OBJECT_XY_LOW, tasks.OBJECT_XY_HIGH
+    x = np.linspace(low[0], high[0], resolution)
+    y = np.linspace(low[1], high[1], resolution) if view == "top" else np.linspace(*VIEW_Z_RANGE, resolution)
+    yy, xx = np.meshgrid(y, x, indexing="ij")
+    points = (np.stack([xx, yy, np.full_like(xx, TOP_VIEW_Z)], -1) if view == "top"
+              else np.stack([xx, np.full_like(xx, SIDE_VIEW_Y), yy], -1))
+    goals = np.stack([task.goal_state(point) for point in points.reshape(-1, 3)])
+    goals[:, :3] = points.reshape(-1, 3)  # the hand at the object, not above it
+    return x, y, goals.reshape(resolution, resolution, -1)
+
+
+def psi_norm_views(critic_params, task: tasks.Task, resolution: int = 101) -> list[PsiNormView]:
+    """fig. ``repr``: ‖ψ(g)‖² of the critic's goal encoder over the goals of each view of the task (a maze: its
+    floor; a Sawyer task: top and side, see :func:`view_goals`)."""
+    import jax.numpy as jnp
+
+    import sgcrl_mini as sm
+
+    if "q" in critic_params:
+        raise ValueError("the monolithic critic has no goal representation ψ to map")
+    if "log_temperature" in critic_params:
+        raise ValueError("this critic normalises ψ (repr_norm): ‖ψ(g)‖² is 1 for every goal; train with "
+                         "--no-repr-norm (or --preset paper) to map it")
+    labels = ({"floor": ("maze floor", "col", "row")} if isinstance(task, tasks.MazeTask) else
+              {"top": (f"top view at z = {TOP_VIEW_Z}", "x (m)", "y (m)"),
+               "side": (f"side view at y = {SIDE_VIEW_Y}", "x (m)", "z (m)")})
+    views = []
+    for view, (title, xlabel, ylabel) in labels.items():
+        x, y, goals = view_goals(task, view, resolution)
+        psi = sm.goal_representation(critic_params, jnp.asarray(goals.reshape(-1, goals.shape[-1]), jnp.float32))
+        values = np.asarray(jnp.sum(psi**2, -1), np.float64).reshape(goals.shape[:2])
+        views.append(PsiNormView(title, xlabel, ylabel, x, y, values))
+    return views
+
+
+def plot_psi_norms(run_dir: Path, path: Path | None = None, rollouts: int = 5) -> Figure:
+    """The paper's appendix figure ``repr`` for a run's checkpoint: ‖ψ(g)‖² over each view, with the run's last
+    ``rollouts`` logged evaluation trajectories (the object's path for a Sawyer task) drawn over it, their starts
+    as red diamonds and s* as a gold star. Written to ``path`` as PNG when one is given."""
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Rectangle
+
+    import training
+
+    config, state = training.load_train_state(Path(run_dir))
+    task = tasks.get_task(config.task)
+    views = psi_norm_views(state.critic_params, task)
+    trajectory_log = Path(run_dir) / "trajectories.jsonl"
+    lines = trajectory_log.read_text().splitlines() if trajectory_log.exists() else []
+    trajectories = [np.array(json.loads(line)["states"]) for line in lines[-rollouts:]]
+    fig = Figure(figsize=(6.5 * len(views), 5.5), layout="constrained")
+    for ax, view in zip(fig.subplots(1, len(views), squeeze=False)[0], views):
+        image = ax.pcolormesh(view.x, view.y, view.values, cmap="coolwarm", shading="nearest")
+        fig.colorbar(image, ax=ax, label="‖ψ(g)‖²")
+        maze = isinstance(task, tasks.MazeTask)
+        if maze:
+            draw_maze(ax, task)
+        columns = (1, 0) if maze else (4, 5) if view.ylabel == "y (m)" else (4, 6)
+        for states in trajectories:
+            ax.plot(states[:, columns[0]], states[:, columns[1]], lw=1.2)
+            ax.plot(states[0, columns[0]], states[0, columns[1]], "rD", markersize=6)
+        if not maze:
+            if task.kind == "bin":  # the bins' outlines and s* (the others' s* moves every episode)
+                for centre in BIN_CENTRES_X:
+                    low, height = ((BIN_Y - BIN_HALF_WIDTH, 2 * BIN_HALF_WIDTH) if columns[1] == 5
+                                   else (0.0, BIN_HEIGHT))
+                    ax.add_patch(Rectangle((centre - BIN_HALF_WIDTH, low), 2 * BIN_HALF_WIDTH, height, fill=False,
+                                           edgecolor="k", lw=0.8, linestyle="--"))
+                goal = task.goal_state(tasks.BIN_GOAL)
+                ax.plot(goal[columns[0]], goal[columns[1]], "*", color="gold", markersize=16, markeredgecolor="k")
+            ax.set_aspect("equal")
+        ax.set(title=view.title, xlabel=view.xlabel, ylabel=view.ylabel)
+    fig.suptitle(f"‖ψ(g)‖², {run_title(Path(run_dir), dataclasses.asdict(config))}")
+    if path is not None:
+        fig.savefig(path, dpi=100)
+    return fig
+
+
+# --------------------------------------------------------------------------------------------------------------
 # Evaluating a saved policy, perturbations, videos
 
 

@@ -647,17 +647,29 @@ def pm(mean: Optional[float], se: Optional[float], digits: int = 2) -> str:
 @app.command()
 def plot(
     dirs: list[Path] = typer.Argument(..., help="Run directories or ablation directories."),
-    out: Optional[Path] = typer.Option(None, help="PNG to write (one directory only). [DIR/plot.png]"),
+    out: Optional[Path] = typer.Option(None, help="PNG to write (one directory only). [DIR/plot.png, or "
+                                                  "DIR/psi_norms.png with --psi-norms]"),
+    psi_norms: bool = typer.Option(False, "--psi-norms", help="Instead, the paper's appendix figure (fig. repr) "
+                                   "of a run's checkpoint: ‖ψ(g)‖² over goals, for a Sawyer task with hand and "
+                                   "object together (top and side views), with its last evaluation paths. Needs "
+                                   "an unnormalised ψ (--no-repr-norm or --preset paper)."),
 ) -> None:
     """Plot runs (learning curve, cells visited, trajectories on the maze over training) or ablations
     (mean ± standard error per variant)."""
     import analysis
 
     if out is not None and len(dirs) > 1:
-        fail("--out takes one directory; without it each plot goes to DIR/plot.png")
+        fail(f"--out takes one directory; without it each plot goes to DIR/{'psi_norms' if psi_norms else 'plot'}.png")
     for directory in dirs:
-        target = out if out is not None else directory / "plot.png"
-        if (directory / "ablation.json").exists():
+        target = out if out is not None else directory / ("psi_norms.png" if psi_norms else "plot.png")
+        if psi_norms:
+            if not (directory / "checkpoint.json").exists():
+                fail(f"{directory} has no checkpoint to map ψ from (--psi-norms reads a run directory's checkpoint)")
+            try:
+                analysis.plot_psi_norms(directory, target)
+            except ValueError as error:
+                fail(f"{directory}: {error}")
+        elif (directory / "ablation.json").exists():
             plan, runs = analysis.read_ablation(directory)
             if not runs:
                 fail(f"{directory} holds no finished run yet")

@@ -683,10 +683,16 @@ def run_group(config: Config, runs: list[SeedRun], on_progress, should_stop) -> 
     return summaries
 
 
-def load_policy(run_dir: Path) -> tuple[Config, Params]:
-    """The config and policy parameters of a finished or checkpointed run."""
+def load_train_state(run_dir: Path) -> tuple[Config, TrainState]:
+    """The config and learner state (critic, policy, ...) of a finished or checkpointed run."""
     config = Config.from_json(rundir.read_json(Path(run_dir) / "config.json"))
     task = tasks.get_task(config.task)
     template = init_train_state(jax.random.key(0), config, task.obs_dim, task.action_dim)
     state, _ = rundir.load_checkpoint(Path(run_dir), {"train_state": template})
-    return config, state["train_state"].policy_params
+    return config, state["train_state"]
+
+
+def load_policy(run_dir: Path) -> tuple[Config, Params]:
+    """The config and policy parameters of a finished or checkpointed run."""
+    config, state = load_train_state(run_dir)
+    return config, state.policy_params

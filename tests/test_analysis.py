@@ -9,11 +9,13 @@ import sys
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import analysis
 import sgcrl_mini as sm
+import tasks
 import training
 
 ROOT = Path(__file__).parents[1]
@@ -476,3 +478,51 @@ def test_sawyer_table_names_a_seed_that_logged_no_evaluation_instead_of_failing(
     (group / "group.json").write_text(json.dumps({"seeds": [4, 5]}))
     results_files.sawyer(group, float("inf"))
     assert capsys.readouterr().out.split("\n")[:2] == ["| 4 | no evaluation logged |", "| 5 | no evaluation logged |"]
+
+
+def unnormalised_critic(task_name: str, **overrides):
+    config = sm.make_config("default", task=task_name, repr_norm=False, hidden=(16, 16), **overrides)
+    task = tasks.get_task(task_name)
+    return sm.init_critic(jax.random.key(0), config, task.obs_dim, task.action_dim), task
+
+
+def test_a_mazes_psi_norm_map_is_the_goal_encoders_squared_norm_over_its_floor():
+    params, task = unnormalised_critic("spiral")
+    (view,) = analysis.psi_norm_views(params, task, resolution=7)
+    assert view.values.shape == (7, 7) and view.x[-1] == view.y[-1] == 11.0  # cols across, rows down
+    i, j = 2, 5
+    psi = sm.mlp(params["g_encoder"], jnp.array([[view.y[i], view.x[j]]], jnp.float32))  # a state is (row, col)
+    assert view.values[i, j] == pytest.approx(float(jnp.sum(psi**2)), rel=1e-5)
+    assert view.values.std() > 0
+
+
+def test_psi_norm_maps_refuse_critics_without_a_free_psi():
+    _, task = unnormalised_critic("spiral")
+    config = sm.make_config("default", task="spiral", hidden=(16, 16))
+    normalised = sm.init_critic(jax.random.key(0), config, task.obs_dim, task.action_dim)
+    with pytest.raises(ValueError, match="repr_norm"):
+        analysis.psi_norm_views(normalised, task)
+    monolithic, _ = unnormalised_critic("spiral", critic="monolithic")
+    with pytest.raises(ValueError, match="monolithic"):
+        analysis.psi_norm_views(monolithic, task)
+
+
+def test_plot_psi_norms_maps_a_runs_checkpoint_and_refuses_a_normalised_one_in_one_line(spiral_run, tmp_path):
+    run = tmp_path / "open-free-psi"
+    config = sm.make_config("default", task="open", env_steps=600, num_envs=4, hidden=(16, 16), batch_size=8,
+                            warmup_steps=200, eval_every=300, eval_episodes=2, repr_norm=False)
+    training.train(config, run)
+    result = cli("plot", str(run), "--psi-norms")
+    assert result.returncode == 0, result.stderr
+    assert (run / "psi_norms.png").read_bytes().startswith(PNG_MAGIC) and not (run / "plot.png").exists()
+    figure = analysis.plot_psi_norms(run)
+    (ax,) = [ax for ax in figure.axes if ax.get_title() == "maze floor"]
+    _, state = training.load_train_state(run)
+    (view,) = analysis.psi_norm_views(state.critic_params, tasks.get_task("open"))
+    np.testing.assert_allclose(ax.collections[0].get_array().reshape(view.values.shape), view.values)
+    paths = [line for line in ax.get_lines() if len(line.get_xdata()) > 1]
+    assert len(paths) == 2  # the two evaluations' logged trajectories
+    before = sorted(p.name for p in spiral_run.iterdir())
+    refused = cli("plot", str(spiral_run), "--psi-norms")
+    assert refused.returncode == 2 and refused.stderr.strip().count("\n") == 0 and "--no-repr-norm" in refused.stderr
+    assert sorted(p.name for p in spiral_run.iterdir()) == before

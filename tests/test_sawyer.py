@@ -315,3 +315,25 @@ def test_sawyer_seeds_train_as_groups_of_one_each_identical_to_the_seed_alone(tm
         assert (tmp_path / "group" / "seed1" / log).read_text() == (tmp_path / "alone" / log).read_text()
     grouped, alone = tmp_path / "group" / "seed0" / "episodes.csv", tmp_path / "alone" / "episodes.csv"
     assert grouped.read_text() != alone.read_text()
+
+
+@pytest.mark.parametrize("task", [BIN, BOX])
+def test_psi_norm_views_put_hand_and_object_together_at_the_grasp_value(task):
+    """fig. repr: ‖ψ(g)‖² where hand = object = x and the gripper is at 0.4, seen from the top and the side."""
+    import jax
+    import jax.numpy as jnp
+
+    import analysis
+    import sgcrl_mini as sm
+
+    config = sm.make_config("default", task=task.name, repr_norm=False, hidden=(16, 16))
+    params = sm.init_critic(jax.random.key(0), config, task.obs_dim, task.action_dim)
+    top, side = analysis.psi_norm_views(params, task, resolution=5)
+    lid = [0.707, 0.0, 0.0, 0.707] if task.kind == "box" else []
+    for view, point in ((top, lambda x, y: [x, y, 0.03]), (side, lambda x, z: [x, 0.70, z])):
+        i, j = 3, 1
+        goal = jnp.array([[*point(view.x[j], view.y[i]), 0.4, *point(view.x[j], view.y[i]), *lid]], jnp.float32)
+        psi = sm.mlp(params["g_encoder"], goal)
+        assert view.values[i, j] == pytest.approx(float(jnp.sum(psi**2)), rel=1e-5)
+    assert (top.x[0], top.x[-1], top.y[0], top.y[-1]) == (-0.5, 0.5, 0.2, 1.1)  # the object's reach
+    assert (side.y[0], side.y[-1]) == (0.0, 0.4)
