@@ -277,9 +277,7 @@ def plot_run(run_dir: Path, path: Path | None = None, max_trajectories: int = 12
     config = json.loads((run_dir / "config.json").read_text())
     task = tasks.get_task(config["task"])
     maze = isinstance(task, tasks.MazeTask)
-    trajectory_log = run_dir / "trajectories.jsonl"
-    lines = trajectory_log.read_text().splitlines() if trajectory_log.exists() else []
-    trajectories = [json.loads(line) for line in lines]
+    trajectories = read_trajectories(run_dir)
     rows = run["rows"]
     steps = np.array([row["env_steps"] for row in rows])
     marker = "." if len(steps) < 30 else None
@@ -338,6 +336,12 @@ def plot_run(run_dir: Path, path: Path | None = None, max_trajectories: int = 12
     if path is not None:
         fig.savefig(path, dpi=100)
     return fig
+
+
+def read_trajectories(run_dir: Path) -> list[dict]:
+    """The rows of a run's trajectories.jsonl: at each evaluation, its env steps and the first episode's states."""
+    path = Path(run_dir) / "trajectories.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
 
 
 def read_similarity(run_dir: Path) -> list[dict]:
@@ -405,73 +409,85 @@ def plot_similarity(fig, task: tasks.MazeTask, maps: list[dict], rows: list[dict
 # --------------------------------------------------------------------------------------------------------------
 # The norms of the goal representations (the paper's appendix figure ``repr``)
 
-# The Sawyer views: a top view at the height of a block resting in a bin (its floor is 1 cm thick, its walls
-# 6 cm high) and a side view through the bins' centre line y = 0.70, over the object's reach (1 cm pixels).
-TOP_VIEW_Z, SIDE_VIEW_Y, VIEW_Z_RANGE = 0.03, 0.70, (0.0, 0.4)
 # bin-picking-v3's two bins (its model's geoms): centres (∓0.12, 0.70), 0.2 m square, walls 0.06 m high.
 BIN_CENTRES_X, BIN_Y, BIN_HALF_WIDTH, BIN_HEIGHT = (-0.12, 0.12), 0.70, 0.10, 0.06
+# A Sawyer task is seen from the top at the height of a block resting in a bin (metaworld's block is 0.02 m to
+# its centre, the bin's floor 0.01 m thick) and from the side through the bins' centre line.
+TOP_VIEW_Z, SIDE_VIEW_Y, VIEW_Z_RANGE = 0.03, BIN_Y, (0.0, 0.4)
+MAZE_PIXELS_PER_CELL = 10
+VIEWS = {  # name: title, x label, y label, the state coordinates along x and y (a Sawyer task's: the object's)
+    "floor": ("maze floor", "col", "row", (1, 0)),
+    "top": (f"top view at z = {TOP_VIEW_Z}", "x (m)", "y (m)", (4, 5)),
+    "side": (f"side view at y = {SIDE_VIEW_Y}", "x (m)", "z (m)", (4, 6)),
+}
 
 
 @dataclasses.dataclass(frozen=True)
 class PsiNormView:
-    """‖ψ(g)‖² over a grid of goals seen along one plane: ``values[i, j]`` at (``x[j]``, ``y[i]``)."""
+    """‖ψ(g)‖² over the goals of one view (``VIEWS``): ``values[i, j]`` at (``x[j]``, ``y[i]``)."""
 
-    title: str
-    xlabel: str
-    ylabel: str
+    name: str
     x: np.ndarray  # (W,)
     y: np.ndarray  # (H,)
     values: np.ndarray  # (H, W)
 
 
-def view_goals(task: tasks.Task, view: str, resolution: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The axes and goals of one view. A maze's floor ("floor": x = col, y = row). A Sawyer task's goals as
-    the paper builds them: the hand and the object both at the point, the gripper at the grasp value 0.4 (a
-    box's lid upright); "top" spans the object's xy reach at z = 0.03, "side" its x and z at y = 0.70.
-    Returns x (W,), y (H,) and the goals (H, W, goal_dim)."""
-    if isinstance(task, tasks.MazeTask):
+def task_views(task: tasks.Task) -> tuple[str, ...]:
+    return ("floor",) if isinstance(task, tasks.MazeTask) else ("top", "side")
+
+
+def grid_axis(low: float, high: float, step: float) -> np.ndarray:
+    """low, low + step, ..., high."""
+    return low + step * np.arange(round((high - low) / step) + 1)
+
+
+def view_goals(task: tasks.Task, view: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The axes and goals of one view: a maze's floor ("floor", tenths of a cell; a state is (row, col)), or a
+    Sawyer task's goals as the paper builds them, the hand and the object both at the point and the gripper at
+    the grasp value 0.4 (a box's lid upright): "top" over the object's xy reach at z = 0.03, "side" over its x
+    and z from 0 to 0.4 m at y = 0.70, in 1 cm pixels. Returns x (W,), y (H,) and the goals (H, W, goal_dim)."""
+    if view not in task_views(task):
+        raise ValueError(f"{task.name} has no view {view!r}; allowed: {', '.join(task_views(task))}")
+    if view == "floor":
         rows, cols = task.walls.shape
-        x, y = np.linspace(0, cols, resolution), np.linspace(0, rows, resolution)
-        return x, y, np.stack(np.meshgrid(y, x, indexing="ij"), -1)  # a maze state is (row, col)
-    low, high = tasks.OBJECT_XY_LOW, tasks.OBJECT_XY_HIGH
-    x = np.linspace(low[0], high[0], resolution)
-    y = np.linspace(low[1], high[1], resolution) if view == "top" else np.linspace(*VIEW_Z_RANGE, resolution)
+        x, y = grid_axis(0, cols, 1 / MAZE_PIXELS_PER_CELL), grid_axis(0, rows, 1 / MAZE_PIXELS_PER_CELL)
+        return x, y, np.stack(np.meshgrid(y, x, indexing="ij"), -1)
+    (x_low, y_low), (x_high, y_high) = tasks.OBJECT_XY_LOW, tasks.OBJECT_XY_HIGH
+    x = grid_axis(x_low, x_high, tasks.CELL_SIZE)
+    y = grid_axis(y_low, y_high, tasks.CELL_SIZE) if view == "top" else grid_axis(*VIEW_Z_RANGE, tasks.CELL_SIZE)
     yy, xx = np.meshgrid(y, x, indexing="ij")
     points = (np.stack([xx, yy, np.full_like(xx, TOP_VIEW_Z)], -1) if view == "top"
-              else np.stack([xx, np.full_like(xx, SIDE_VIEW_Y), yy], -1))
-    goals = np.stack([task.goal_state(point) for point in points.reshape(-1, 3)])
-    goals[:, :3] = points.reshape(-1, 3)  # the hand at the object, not above it
-    return x, y, goals.reshape(resolution, resolution, -1)
+              else np.stack([xx, np.full_like(xx, SIDE_VIEW_Y), yy], -1)).reshape(-1, 3)
+    goals = np.stack([task.goal_state(point) for point in points])
+    goals[:, :3] = points  # the hand at the object, not above it
+    return x, y, goals.reshape(len(y), len(x), -1)
 
 
-def psi_norm_views(critic_params, task: tasks.Task, resolution: int = 101) -> list[PsiNormView]:
+def psi_norm_views(critic_params, task: tasks.Task) -> list[PsiNormView]:
     """fig. ``repr``: ‖ψ(g)‖² of the critic's goal encoder over the goals of each view of the task (a maze: its
     floor; a Sawyer task: top and side, see :func:`view_goals`)."""
     import jax.numpy as jnp
 
     import sgcrl_mini as sm
 
-    if "q" in critic_params:
-        raise ValueError("the monolithic critic has no goal representation ψ to map")
+    if "g_encoder" not in critic_params:
+        raise ValueError("this critic (the monolithic one, or SAC's twin Q) has no goal representation ψ to map")
     if "log_temperature" in critic_params:
         raise ValueError("this critic normalises ψ (repr_norm): ‖ψ(g)‖² is 1 for every goal; train with "
                          "--no-repr-norm (or --preset paper) to map it")
-    labels = ({"floor": ("maze floor", "col", "row")} if isinstance(task, tasks.MazeTask) else
-              {"top": (f"top view at z = {TOP_VIEW_Z}", "x (m)", "y (m)"),
-               "side": (f"side view at y = {SIDE_VIEW_Y}", "x (m)", "z (m)")})
     views = []
-    for view, (title, xlabel, ylabel) in labels.items():
-        x, y, goals = view_goals(task, view, resolution)
+    for view in task_views(task):
+        x, y, goals = view_goals(task, view)
         psi = sm.goal_representation(critic_params, jnp.asarray(goals.reshape(-1, goals.shape[-1]), jnp.float32))
-        values = np.asarray(jnp.sum(psi**2, -1), np.float64).reshape(goals.shape[:2])
-        views.append(PsiNormView(title, xlabel, ylabel, x, y, values))
+        views.append(PsiNormView(view, x, y, np.asarray(jnp.sum(psi**2, -1), np.float64).reshape(goals.shape[:2])))
     return views
 
 
 def plot_psi_norms(run_dir: Path, path: Path | None = None, rollouts: int = 5) -> Figure:
     """The paper's appendix figure ``repr`` for a run's checkpoint: ‖ψ(g)‖² over each view, with the run's last
     ``rollouts`` logged evaluation trajectories (the object's path for a Sawyer task) drawn over it, their starts
-    as red diamonds and s* as a gold star. Written to ``path`` as PNG when one is given."""
+    as red diamonds (and on sawyer-bin the bins outlined, s* starred). Written to ``path`` as PNG when one is
+    given."""
     from matplotlib.figure import Figure
     from matplotlib.patches import Rectangle
 
@@ -480,31 +496,27 @@ def plot_psi_norms(run_dir: Path, path: Path | None = None, rollouts: int = 5) -
     config, state = training.load_train_state(Path(run_dir))
     task = tasks.get_task(config.task)
     views = psi_norm_views(state.critic_params, task)
-    trajectory_log = Path(run_dir) / "trajectories.jsonl"
-    lines = trajectory_log.read_text().splitlines() if trajectory_log.exists() else []
-    trajectories = [np.array(json.loads(line)["states"]) for line in lines[-rollouts:]]
+    trajectories = [np.array(row["states"]) for row in read_trajectories(run_dir)[-rollouts:]]
     fig = Figure(figsize=(6.5 * len(views), 5.5), layout="constrained")
     for ax, view in zip(fig.subplots(1, len(views), squeeze=False)[0], views):
+        title, xlabel, ylabel, (across, up) = VIEWS[view.name]
         image = ax.pcolormesh(view.x, view.y, view.values, cmap="coolwarm", shading="nearest")
         fig.colorbar(image, ax=ax, label="‖ψ(g)‖²")
-        maze = isinstance(task, tasks.MazeTask)
-        if maze:
+        if view.name == "floor":
             draw_maze(ax, task)
-        columns = (1, 0) if maze else (4, 5) if view.ylabel == "y (m)" else (4, 6)
         for states in trajectories:
-            ax.plot(states[:, columns[0]], states[:, columns[1]], lw=1.2)
-            ax.plot(states[0, columns[0]], states[0, columns[1]], "rD", markersize=6)
-        if not maze:
-            if task.kind == "bin":  # the bins' outlines and s* (the others' s* moves every episode)
-                for centre in BIN_CENTRES_X:
-                    low, height = ((BIN_Y - BIN_HALF_WIDTH, 2 * BIN_HALF_WIDTH) if columns[1] == 5
-                                   else (0.0, BIN_HEIGHT))
-                    ax.add_patch(Rectangle((centre - BIN_HALF_WIDTH, low), 2 * BIN_HALF_WIDTH, height, fill=False,
-                                           edgecolor="k", lw=0.8, linestyle="--"))
-                goal = task.goal_state(tasks.BIN_GOAL)
-                ax.plot(goal[columns[0]], goal[columns[1]], "*", color="gold", markersize=16, markeredgecolor="k")
+            ax.plot(states[:, across], states[:, up], lw=1.2)
+            ax.plot(states[0, across], states[0, up], "rD", markersize=6)
+        if getattr(task, "kind", None) == "bin":  # the others' s* moves every episode
+            for centre in BIN_CENTRES_X:
+                low, height = (BIN_Y - BIN_HALF_WIDTH, 2 * BIN_HALF_WIDTH) if view.name == "top" else (0, BIN_HEIGHT)
+                ax.add_patch(Rectangle((centre - BIN_HALF_WIDTH, low), 2 * BIN_HALF_WIDTH, height, fill=False,
+                                       edgecolor="k", lw=0.8, linestyle="--"))
+            goal = task.goal_state(tasks.BIN_GOAL)
+            ax.plot(goal[across], goal[up], "*", color="gold", markersize=16, markeredgecolor="k")
+        if view.name != "floor":
             ax.set_aspect("equal")
-        ax.set(title=view.title, xlabel=view.xlabel, ylabel=view.ylabel)
+        ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
     fig.suptitle(f"‖ψ(g)‖², {run_title(Path(run_dir), dataclasses.asdict(config))}")
     if path is not None:
         fig.savefig(path, dpi=100)

@@ -371,10 +371,10 @@ class SawyerTask:
         """The whole s*, as :meth:`goal_state` builds it: [hand, gripper, object (, lid quaternion)]."""
         if self.kind == "bin":
             hand, _, obj = np.split(self.goal_state(BIN_GOAL), [3, 4])
-            return f"hand {fmt(hand)}, gripper {GRIPPER_GOAL}, object {fmt(obj)}"
-        lid = f", lid {fmt(BOX_QUAT_GOAL)}" if self.kind == "box" else ""
-        return (f"hand at the target + {fmt(self.hand_offset)}, gripper {GRIPPER_GOAL}, object at metaworld's target "
-                f"(per episode){lid}")
+            return f"hand {fmt(hand)}, gripper {GRIPPER_GOAL:.2f}, object {fmt(obj)}"
+        lid = f", lid quaternion {fmt(BOX_QUAT_GOAL)}" if self.kind == "box" else ""
+        return (f"hand at the target + {fmt(self.hand_offset)}, gripper {GRIPPER_GOAL:.2f}, object at metaworld's "
+                f"target (per episode){lid}")
 
     @property
     def num_cells(self) -> int:

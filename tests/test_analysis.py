@@ -488,12 +488,16 @@ def unnormalised_critic(task_name: str, **overrides):
 
 def test_a_mazes_psi_norm_map_is_the_goal_encoders_squared_norm_over_its_floor():
     params, task = unnormalised_critic("spiral")
-    (view,) = analysis.psi_norm_views(params, task, resolution=7)
-    assert view.values.shape == (7, 7) and view.x[-1] == view.y[-1] == 11.0  # cols across, rows down
-    i, j = 2, 5
+    (view,) = analysis.psi_norm_views(params, task)
+    assert view.name == "floor" and view.values.shape == (111, 111) and view.x[-1] == view.y[-1] == 11.0
+    i, j = 20, 50
     psi = sm.mlp(params["g_encoder"], jnp.array([[view.y[i], view.x[j]]], jnp.float32))  # a state is (row, col)
     assert view.values[i, j] == pytest.approx(float(jnp.sum(psi**2)), rel=1e-5)
     assert view.values.std() > 0
+    x, y, goals = analysis.view_goals(task, "floor")
+    np.testing.assert_array_equal(goals[i, j], [y[i], x[j]])  # rows down the first axis, columns across
+    with pytest.raises(ValueError, match="allowed: floor"):
+        analysis.view_goals(task, "top")
 
 
 def test_psi_norm_maps_refuse_critics_without_a_free_psi():
@@ -503,8 +507,11 @@ def test_psi_norm_maps_refuse_critics_without_a_free_psi():
     with pytest.raises(ValueError, match="repr_norm"):
         analysis.psi_norm_views(normalised, task)
     monolithic, _ = unnormalised_critic("spiral", critic="monolithic")
-    with pytest.raises(ValueError, match="monolithic"):
-        analysis.psi_norm_views(monolithic, task)
+    sac = training.init_train_state(jax.random.key(0), sm.make_config("default", algo="sac", hidden=(16, 16)),
+                                    task.obs_dim, task.action_dim).critic_params
+    for critic in (monolithic, sac):
+        with pytest.raises(ValueError, match="no goal representation"):
+            analysis.psi_norm_views(critic, task)
 
 
 def test_plot_psi_norms_maps_a_runs_checkpoint_and_refuses_a_normalised_one_in_one_line(spiral_run, tmp_path):
@@ -521,7 +528,11 @@ def test_plot_psi_norms_maps_a_runs_checkpoint_and_refuses_a_normalised_one_in_o
     (view,) = analysis.psi_norm_views(state.critic_params, tasks.get_task("open"))
     np.testing.assert_allclose(ax.collections[0].get_array().reshape(view.values.shape), view.values)
     paths = [line for line in ax.get_lines() if len(line.get_xdata()) > 1]
-    assert len(paths) == 2  # the two evaluations' logged trajectories
+    logged = [np.array(row["states"]) for row in analysis.read_trajectories(run)]
+    assert len(paths) == len(logged) == 2  # the two evaluations' logged trajectories, col across, row down
+    for path, states in zip(paths, logged):
+        np.testing.assert_array_equal(path.get_xdata(), states[:, 1])
+        np.testing.assert_array_equal(path.get_ydata(), states[:, 0])
     before = sorted(p.name for p in spiral_run.iterdir())
     refused = cli("plot", str(spiral_run), "--psi-norms")
     assert refused.returncode == 2 and refused.stderr.strip().count("\n") == 0 and "--no-repr-norm" in refused.stderr

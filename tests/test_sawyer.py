@@ -266,7 +266,7 @@ def test_sawyer_smoke_run_trains_evaluates_perturbs_and_renders(tmp_path):
     for line, count in zip(lines[1:], counts[1:]):
         if count == counts[0] in (0, 2):  # every pair agrees
             assert line.endswith(", p = 1 against unperturbed (McNemar, paired episodes)")
-        else:
+        else:  # the p of these two episodes' pairs; test_cli checks the arithmetic on known pairs
             assert " against unperturbed (McNemar, paired episodes)" in line
     if not gl_available():
         pytest.skip("no OpenGL library for offscreen rendering (install libosmesa6)")
@@ -328,12 +328,15 @@ def test_psi_norm_views_put_hand_and_object_together_at_the_grasp_value(task):
 
     config = sm.make_config("default", task=task.name, repr_norm=False, hidden=(16, 16))
     params = sm.init_critic(jax.random.key(0), config, task.obs_dim, task.action_dim)
-    top, side = analysis.psi_norm_views(params, task, resolution=5)
+    top, side = analysis.psi_norm_views(params, task)
     lid = [0.707, 0.0, 0.0, 0.707] if task.kind == "box" else []
     for view, point in ((top, lambda x, y: [x, y, 0.03]), (side, lambda x, z: [x, 0.70, z])):
-        i, j = 3, 1
+        i, j = 30, 10
         goal = jnp.array([[*point(view.x[j], view.y[i]), 0.4, *point(view.x[j], view.y[i]), *lid]], jnp.float32)
         psi = sm.mlp(params["g_encoder"], goal)
         assert view.values[i, j] == pytest.approx(float(jnp.sum(psi**2)), rel=1e-5)
-    assert (top.x[0], top.x[-1], top.y[0], top.y[-1]) == (-0.5, 0.5, 0.2, 1.1)  # the object's reach
-    assert (side.y[0], side.y[-1]) == (0.0, 0.4)
+    # the object's reach in 1 cm pixels, and 0-0.4 m above the table
+    np.testing.assert_allclose([top.x[0], top.x[-1], top.y[0], top.y[-1], side.y[0], side.y[-1]],
+                               [-0.5, 0.5, 0.2, 1.1, 0.0, 0.4], atol=1e-12)
+    assert top.values.shape == (91, 101) and side.values.shape == (41, 101)
+    np.testing.assert_allclose(np.diff(top.y), 0.01) and np.testing.assert_allclose(np.diff(side.y), 0.01)
