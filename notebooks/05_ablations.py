@@ -23,7 +23,6 @@ import tempfile
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
 from IPython.display import Image, display
@@ -93,13 +92,13 @@ episodes = sm.collect_episodes(envs, lambda s, g, t: rng.uniform(-1, 1, (64, 2))
 buffer = sm.add_episodes(sm.init_buffer(64, 100, 2, 2), episodes.observations, episodes.actions,
                          episodes.commanded_goals)
 state = sm.init_train_state(jax.random.key(0), config, 2, 2)
-grid = np.stack(np.meshgrid(np.linspace(0, 11, 111), np.linspace(0, 11, 111), indexing="ij"), -1)  # (row, col)
+_, _, grid = analysis.view_goals(spiral, "floor")  # (row, col) goals, ten to a cell: (111, 111, 2)
 
 
 def psi_norms(critic_params):
-    """‖ψ(g)‖² over the grid of goals. (111, 111)"""
-    g_repr = sm.mlp(critic_params["g_encoder"], jnp.asarray(grid.reshape(-1, 2), jnp.float32))
-    return np.asarray(jnp.sum(g_repr**2, -1)).reshape(grid.shape[:2])
+    """‖ψ(g)‖² over the grid of goals (what `sgcrl-mini plot RUN --psi-norms` draws for a run). (111, 111)"""
+    (floor,) = analysis.psi_norm_views(critic_params, spiral)
+    return floor.values
 
 
 def quadratic_fit(values):
@@ -133,7 +132,9 @@ print(f"largest ‖ψ(g)‖²: {initial_norms.max():.0f} at initialisation, {nor
 # At this length of training the map has no walls in it. Like the untrained critic's, it is a smooth bowl in
 # the coordinates, lowest in the top-left corner and highest in the bottom-right one, $(11, 11)$, beyond
 # $s^*$, where no walk went: a quadratic in (row, col) explains more than 99% of its variance. Training has
-# made the bowl steeper, not more detailed.
+# made the bowl steeper, not more detailed. The paper's own map is of sawyer-bin; RESULTS.md draws it for a
+# checkpoint of the paper's critic at 100k env steps (`sgcrl-mini plot RUN --psi-norms`), and finds the same:
+# a bowl around where the block lay, no wall.
 
 # %%
 assert quadratic_fit(norms) > 0.99  # a smooth bowl: no walls
