@@ -502,8 +502,13 @@ def plot_psi_norms(run_dir: Path, path: Path | None = None, rollouts: int = 5) -
         title, xlabel, ylabel, (across, up) = VIEWS[view.name]
         image = ax.pcolormesh(view.x, view.y, view.values, cmap="coolwarm", shading="nearest")
         fig.colorbar(image, ax=ax, label="‖ψ(g)‖²")
-        if view.name == "floor":
-            draw_maze(ax, task)
+        if view.name == "floor":  # the walls hatched, not covered: the paper looks for them in the map
+            rows, cols = task.walls.shape
+            inside = task.walls[np.minimum(view.y.astype(int), rows - 1)][:, np.minimum(view.x.astype(int), cols - 1)]
+            ax.contourf(view.x, view.y, inside, levels=[0.5, 1.5], colors="none", hatches=["//"])
+            ax.contour(view.x, view.y, inside, levels=[0.5], colors="k", linewidths=0.6)
+            ax.plot(task.goal[1], task.goal[0], "*", color="gold", markersize=16, markeredgecolor="k")
+            ax.set_ylim(rows, 0)
         for states in trajectories:
             ax.plot(states[:, across], states[:, up], lw=1.2)
             ax.plot(states[0, across], states[0, up], "rD", markersize=6)
