@@ -5,6 +5,11 @@
 # scores highly (Eq. `eq:actor-loss`):
 # $$\max_\pi\ \mathbb{E}\big[\phi(s, a)^\top \psi(g) + \alpha\, \mathcal{H}(\pi(\cdot \mid s, g))\big],
 #   \quad a \sim \pi(\cdot \mid s, g).$$
+#
+# $\alpha$ weighs the policy's entropy. The paper calls it adaptive (its table: target entropy 0); the release
+# ran $\alpha = 0$ (`entropy="off"`, as `--preset paper` does); the default adapts it toward SAC's target
+# $-\dim(A) = -2$ (`entropy="adaptive"`, `target_entropy=-2`).
+#
 # Which goals? In the released code, $2B$ rows: each state with **its own future state** as goal, and each
 # state with the future state of **another row** (the batch rolled by one). The commanded goal $s^*$ never
 # appears in any loss.
@@ -43,8 +48,9 @@ import tasks
 # %% [markdown]
 # ## The actor's goals
 #
-# In the paper's actor loss (`actor_goals="mixed"`), row $i$ of the actor's batch is asked to reach its own
-# future state $g_i$ and row $B + i$ to reach $g_{i-1}$, the future state of another episode:
+# In the released actor loss (`actor_goals="mixed"`; the paper's Eq. `eq:actor-loss` writes goals drawn from
+# the replay's marginal), row $i$ of the actor's batch is asked to reach its own future state $g_i$ and row
+# $B + i$ to reach $g_{i-1}$, the future state of another episode:
 
 # %%
 config = sm.make_config("default", actor_goals="mixed")
@@ -61,9 +67,11 @@ assert not np.isin(np.asarray(batch.commanded_goal), np.asarray(goals)).any()  #
 # %% [markdown]
 # The default preset asks every row for its episode's $s^*$ instead (`actor_goals="single"`), stored with the
 # episode (on a single-goal run, the goal it was commanded): the actor then maximises the similarity to $s^*$
-# alone, the reading of Bastankhah et al. (2026). At the default's scale, with 64-64 networks, this, the bounded critic and a lower entropy
-# target solved 16 of 20 spiral seeds by 4M env steps where the mixed goals solved 3 of 10 by 8M (README,
-# "Status of the spiral").
+# alone, the reading of Bastankhah et al. (2026). The paper ran this single-goal actor loss as an ablation and
+# found it worse (fig. `ablations`: it "degrades performance"). Here, at the default's scale with 64-64
+# networks, it, the bounded critic and a lower entropy target solved 16 of 20 spiral seeds by 4M env steps
+# where the paper's critic and actor solved 3 of 10 by 8M; with the mixed goals alone put back, 0 of 10
+# against 6 of 10 by 2M (README, "Status of the spiral").
 
 # %%
 states, distinct_goals, rows = sm.actor_goals(batch, sm.make_config("default"))
@@ -103,8 +111,8 @@ display(Image(filename=run_dir / "plot.png"))
 # %% [markdown]
 # ## What to look for
 #
-# The right panel draws the evaluation trajectory at points of training, from dark (early) to bright
-# (late). In the paper, the trajectories move outward along the corridor before the first success. In this
+# The bottom-right panel of the top block ("evaluation trajectories") draws the evaluation trajectory at
+# points of training, from dark (early) to bright (late). In the paper, the trajectories move outward along the corridor before the first success. In this
 # implementation they do too, but late: usually for its first few hundred thousand env steps, often a million,
 # the learned policy drives straight toward $(10, 10)$ and stops in the corner of cell $(7, 6)$, 51 cells from
 # the goal. $\psi(s^*)$ is

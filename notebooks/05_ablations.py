@@ -1,7 +1,7 @@
 # %% [markdown]
 # # 5. Why does it work? The ablations
 #
-# The paper tests which ingredients matter (figs. `ablations`, `monolithic`):
+# The paper tests which ingredients matter (figs. `envs`, `ablations`, `monolithic`):
 #
 # * **single vs range-of-difficulties exploration** — command $s^*$ in every episode, or sample a start and a
 #   goal per episode (the original contrastive RL);
@@ -57,6 +57,11 @@ analysis.plot_comparison(runs, root / "comparison.png", title=f"{TASK}: single v
 display(Image(filename=root / "comparison.png"))
 
 # %% [markdown]
+# The two variants differ in more than collection: an actor commanded with sampled goals must learn them, so
+# under `explore=multi` the variant's actor goes back to the mixed goals of the release (`config.applicable`),
+# where the default's actor is trained on $s^*$ alone (`variants["explore=multi"].actor_goals` is `"mixed"`);
+# to vary collection alone, ablate `actor_goals` too and compare matching cells.
+#
 # Three seeds are an anecdote, not a comparison. On the open room (the CI budget) both variants' deterministic
 # policies reach the far corner. On the u-maze, the goal behind a wall, one full-size run (2026-12-24, the 2-core
 # machine) ended with range-of-difficulties collection solving 2 of 3 seeds by 100k env steps and single-goal
@@ -64,8 +69,8 @@ display(Image(filename=root / "comparison.png"))
 # small, episodes that start anywhere meet the goal from the first. What always differs is coverage.
 # Range-of-difficulties episodes start anywhere in the maze, so they visit every free cell in every seed;
 # single-goal episodes all start at the same state and visit only the cells they get to (15 to 17 of the u-maze's
-# 17 in that run). On the 54-cell spiral single-goal collection wins: with the default's options and 64-64
-# networks, 8 of 10 seeds solved against 1 of 10 by 4M env steps (README).
+# 17 in that run). On the spiral (55 free cells, s* 54 from the start) single-goal collection wins: with the
+# default's options and 64-64 networks, 8 of 10 seeds solved against 1 of 10 by 4M env steps (README).
 
 # %%
 single, multi = results["explore=single"], results["explore=multi"]
@@ -147,11 +152,15 @@ assert peaks == [(11.0, 11.0)] * 2 and lows == [(0.0, 0.0)] * 2 and norms.max() 
 # saved in `results/` (the `results.json` that `sgcrl-mini ablate` writes, or the same summary of group
 # directories), and RESULTS.md gives each its command, wall time and verdict. Three of them, read back:
 #
-# * **SGCRL against the reward-driven baselines on the u-maze** (fig. `baselines`): at 64k env steps SAC + HER,
-#   given the sparse reward and relabelled goals, solves it where SGCRL does not.
-# * **The same on the spiral**, at 8M env steps (the default before 2026-12-21, the paper's critic): SAC + HER parks in every seed for its first 4M and
-#   reaches s* in two seeds near the end, more than twice as many episodes in as the SGCRL settings whose seeds
-#   reach it (the within-episode refresh, the paper's update ratio; none of either solves reliably).
+# * **SGCRL against the reward-driven baselines on the u-maze** (fig. `baselines`): at 64k env steps, against
+#   the paper's learner (the default before 2026-12-21), SAC + HER, given the sparse reward and relabelled
+#   goals, solves it where SGCRL does not. With today's default at 256k (`results/umaze-baselines-default.json`)
+#   SGCRL solves 5 of 10 seeds and SAC + HER still all 10.
+# * **The same on the spiral** (the default before 2026-12-21, the paper's critic): SAC + HER, run 8M env
+#   steps, parks in every seed for its first 4M and reaches s* in two seeds near the end, more than twice as
+#   many episodes in as the SGCRL settings whose seeds reach it (the within-episode refresh, run 4M, and the
+#   paper's update ratio, 2M; none of either solves reliably). Plain SAC, 8M, solved one seed of ten (seed 0,
+#   from 1.10M) and kept it.
 # * **The impossible goal against a reachable one in the same place** (fig. `impossible`): both agents head
 #   for their goal and stop against the same walls; they visit the same cells.
 

@@ -121,7 +121,7 @@ scripted = SawyerBinPickingV3Policy()
 script_envs = bin_task.make_envs(EPISODES, seed=0)
 episodes = sm.collect_episodes(script_envs, lambda s, g, t: np.stack([scripted.get_action(env._get_obs())
                                                                       for env in script_envs.envs]), multi_goal=False)
-solved, closest = episodes.success, episodes.min_distance  # reached s* at some step; closest approach ‖s − s*‖
+solved, closest = episodes.success, episodes.min_distance  # met the task's success rule; closest ‖s − s*‖
 print(f"the scripted arm solved {solved.sum()} of {EPISODES} episodes; closest approach to s* in the solved ones "
       f"{closest[solved].min():.3f}-{closest[solved].max():.3f}, in the others {closest[~solved].round(2)}")
 assert solved.mean() >= 0.5 and np.all(closest[solved] < 0.13)

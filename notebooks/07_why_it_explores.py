@@ -134,7 +134,8 @@ assert fraction(parked, peak_near_goal) > 0.8 and fraction(emerged, peak_near_go
 
 # %% [markdown]
 # Over the cells it has never seen the critic's values run away: the largest of them
-# (`similarity/unvisited_max`) grows to tens of thousands while a seed is parked. In the seed that emerged it
+# (`similarity/unvisited_max`) grows past ten thousand while a seed is parked (about 90,000 in seed 5 before it
+# emerged; past 200,000 in seed 6, which stayed parked). In the seed that emerged it
 # collapsed, from about 90,000 to about 50, over the 0.12M env steps in which its training episodes went down
 # the corridor (the cells visited grew from 14 to 53), as the first of them reached $s^*$.
 
@@ -148,7 +149,7 @@ def unvisited_max(run, after=0, before=float("inf")):
 print(f"largest value over unvisited cells: parked seed at the end {unvisited_max(parked)[-1]:,.0f}; emerged seed "
       f"in the 0.4M env steps before it found s* up to {max(unvisited_max(emerged, found_at - 400_000, found_at)):,.0f},"
       f" after it at most {max(unvisited_max(emerged, found_at)):,.0f}")
-assert unvisited_max(parked)[-1] > 1e4 and max(unvisited_max(emerged, found_at - 400_000, found_at)) > 1e4
+assert unvisited_max(parked)[-1] > 2e5 and max(unvisited_max(emerged, found_at - 400_000, found_at)) > 1e4
 assert max(unvisited_max(emerged, found_at)) < 1e3
 
 
