@@ -37,6 +37,9 @@ class App(typer.Typer):
             # Click's usage errors (vendored inside newer Typer releases) carry format_message and exit_code 2.
             if getattr(error, "exit_code", None) != 2 or not hasattr(error, "format_message"):
                 raise
+            if type(error).__name__ == "NoArgsIsHelpError":  # a bare `sgcrl-mini`: the help, not an error
+                print(error.format_message())
+                sys.exit(0)
             print(f"error: {error.format_message()}", file=sys.stderr)
             sys.exit(2)
         sys.exit(code if isinstance(code, int) else 0)
@@ -130,14 +133,24 @@ def main(version: bool = typer.Option(False, "--version", callback=show_version,
     """Single-goal contrastive RL: explore from one hard goal, no reward, no curriculum."""
 
 
-def check_budget(config, done: int = 0) -> None:
-    """Refuse a step budget that would train nothing: below the warm-up, or below what a resumed run has done."""
+def check_budget(config, done: int = 0, budget: Optional[int] = None) -> None:
+    """Refuse a step budget that would train nothing: below the warm-up, or below what a resumed run has done
+    (``done``; a run's last round may pass its own ``budget``, which then stays allowed)."""
     if config.env_steps < config.warmup_steps:
         raise ValueError(f"--steps ({config.env_steps:,}) is below --warmup-steps ({config.warmup_steps:,}): the run "
                          "would end before its first update")
-    if config.env_steps < done:
+    if config.env_steps < (done if budget is None else min(done, budget)):
         raise ValueError(f"--steps ({config.env_steps:,}) is below the {done:,} env steps the run has done; give a "
                          "larger budget, or leave --steps out to keep the run's own")
+
+
+def finished_already(run_dirs: list[Path], config) -> bool:
+    """Whether a resume would train nothing: every run has written its summary at or past the budget."""
+    import rundir
+
+    summaries = [run_dir / "summary.json" for run_dir in run_dirs]
+    return all(path.exists() and rundir.read_json(path).get("finished") for path in summaries) and \
+        all(steps_done(run_dir) >= config.env_steps for run_dir in run_dirs)
 
 
 @app.command("tasks")
@@ -202,7 +215,8 @@ def check_parallel(jobs: Optional[int], backend: str) -> int:
 @app.command()
 @config_options()
 def train(
-    task: Optional[str] = typer.Argument(None, help=f"Task to train on: {', '.join(tasks.TASKS)}. With --resume, "
+    task: Optional[str] = typer.Argument(None, metavar="TASK",
+                                         help=f"Task to train on: {', '.join(tasks.TASKS)}. With --resume, "
                                                     "the run's own if left out.", show_default=False),
     preset: Optional[str] = typer.Option(None, metavar="|".join(PRESETS),
                                          help="'default' (fast on a CPU) or 'paper' (tab:hyperparameters "
@@ -261,6 +275,12 @@ def train(
                 rundir.write_json_atomic(run_dir / "group.json", plan)
     except (ValueError, FileExistsError, rundir.RunInUse) as error:
         fail(str(error))
+    if resume:
+        seed_dirs = [run_dir / f"seed{s}" for s in plan["seeds"]] if (run_dir / "group.json").exists() else [run_dir]
+        if finished_already(seed_dirs, config):  # nothing rewritten: its summary and logs stay as they are
+            console.print(f"{run_dir} has finished its budget of {config.env_steps:,} env steps: nothing to train "
+                          "(give a larger --steps to go on)")
+            raise typer.Exit(0)
 
     launch.single_threaded_xla()  # before JAX starts: the input is checked without it, so errors answer at once
 
@@ -284,7 +304,7 @@ def resumed_group(out: Path, preset: Optional[str], options: dict):
     plan = rundir.read_json(out / "group.json")
     saved = Config.from_json(plan["config"])
     config = kept_config(saved, {name: value for name, value in options.items() if name != "seed"})
-    check_budget(config, min(max(steps_done(out / f"seed{seed}") for seed in plan["seeds"]), saved.env_steps))
+    check_budget(config, max(steps_done(out / f"seed{seed}") for seed in plan["seeds"]), saved.env_steps)
     for seed in plan["seeds"]:  # refused before group.json takes a new budget (the trainer reads them in full)
         path = out / f"seed{seed}" / "checkpoint.npz"
         if path.exists() and rundir.checkpoint_meta(path) is None:
@@ -398,7 +418,7 @@ def resumed_config(out: Optional[Path], preset: Optional[str], options: dict):
     except (ValueError, TypeError) as error:
         raise ValueError(f"{out / 'config.json'} is damaged ({error})") from None
     config = kept_config(saved, options)
-    check_budget(config, min(steps_done(out), saved.env_steps))  # a run's last round may pass its budget
+    check_budget(config, steps_done(out), saved.env_steps)
     return out, config
 
 
@@ -521,9 +541,20 @@ def ablate(
         variants = analysis.ablation_variants(base, varied)
     except ValueError as error:
         fail(str(error))
+    for axis, values in varied.items():
+        if all(value == getattr(base, axis) for value in values):
+            fail(f"{config_flag(axis)} {','.join(values)} is the {preset} preset's own setting: nothing to compare; "
+                 f"name another: {', '.join(v for v in analysis.AXES[axis] if v != getattr(base, axis))}")
     name = "-".join([axis for axis in varied if axis != "task"] + [task]) + (f"-against-{against}" if against else "")
     out = out if out is not None else Path("ablations") / name
     taken = out.exists() and any(out.iterdir())
+    is_ablation = (out / "ablation.json").exists()
+    if resume and not is_ablation:
+        fail(f"--resume: no ablation to resume in {out} (no ablation.json); leave out --resume to start one, or "
+             "correct --out")
+    if taken and not is_ablation:
+        fail(f"{out} holds files and no ablation (no ablation.json); --force overwrites only an ablation: choose "
+             "another --out")
     if taken and not (force or resume):
         fail(f"ablation directory {out} already exists; pass --resume to continue it, --force to overwrite "
              "it, or --out to choose another")
@@ -543,21 +574,21 @@ def ablate(
     plan = json.loads(json.dumps({"task": task, "preset": preset, "seeds": seed_list, "groups": groups,
                                   "varied": varied, "variants": {v: c.to_json() for v, c in variants.items()}}))
     if taken:
-        if resume and not (out / "ablation.json").exists():
-            fail(f"--resume: {out} holds no ablation (no ablation.json); pass --force to overwrite it, or --out "
-                 "to choose another")
+        saved = json.loads((out / "ablation.json").read_text())
         if resume:
-            saved = json.loads((out / "ablation.json").read_text())
             if {**saved, "groups": None} != {**plan, "groups": None}:
                 fail(f"--resume: the ablation in {out} compared other variants, seeds or budgets")
             if group_size is not None and saved["groups"] != groups:
                 fail(f"--resume: the ablation in {out} ran the groups {saved['groups']}; drop --group-size to "
                      "keep them")
             groups = plan["groups"] = saved["groups"]  # as train --resume keeps group.json's, whatever --jobs
-        if force:
+        if force:  # the ablation's own files only: anything else in the directory stays
             import shutil
 
-            shutil.rmtree(out)
+            for variant in saved["variants"]:
+                shutil.rmtree(out / variant, ignore_errors=True)
+            for file in ABLATION_FILES:
+                (out / file).unlink(missing_ok=True)
     out.mkdir(parents=True, exist_ok=True)
     rundir.write_json_atomic(out / "ablation.json", plan)
 
@@ -612,15 +643,19 @@ def ablate(
     console.print(f"wrote {out / 'results.json'} and {out / 'comparison.png'}")
 
 
+ABLATION_FILES = ("ablation.json", "results.json", "comparison.png", "plot.png")
+
+
 def print_results(results: dict, title: str) -> None:
     import analysis
 
     table = Table(title=title, caption=f"p: each variant against {next(iter(results))}; Fisher's exact test on the "
                                        "seeds solved, a permutation test on the cells visited")
+    # every cell whole, however narrow the terminal: a long name or interval folds onto more lines, never cut
     for column in ("variant", f"solved (eval ≥ {analysis.SOLVED}; 95 % interval)", "final eval success",
                    "first success episode", "never succeeded", "cells visited", "closest to s* (cells)",
                    "critic accuracy", "p (solved; cells)"):
-        table.add_column(column)
+        table.add_column(column, overflow="fold")
     for variant, r in results.items():
         low, high = r["solved_interval"]
         table.add_row(variant, f"{r['solved']}/{len(r['seeds'])} ({low:.2f}-{high:.2f})",
@@ -646,13 +681,14 @@ def pm(mean: Optional[float], se: Optional[float], digits: int = 2) -> str:
 
 @app.command()
 def plot(
-    dirs: list[Path] = typer.Argument(..., help="Run directories or ablation directories."),
+    dirs: list[Path] = typer.Argument(..., metavar="DIR", help="Run directories or ablation directories.",
+                                      show_default=False),
     out: Optional[Path] = typer.Option(None, help="PNG to write (one directory only). [DIR/plot.png, or "
                                                   "DIR/psi_norms.png with --psi-norms]"),
     psi_norms: bool = typer.Option(False, "--psi-norms", help="Instead, the paper's appendix figure (fig. repr) "
-                                   "of a run's checkpoint: ‖ψ(g)‖² over goals, for a Sawyer task with hand and "
-                                   "object together (top and side views), with its last evaluation paths. Needs "
-                                   "an unnormalised ψ (--no-repr-norm or --preset paper)."),
+                                   "of a run's checkpoint: ‖ψ(g)‖² over goals (a maze's floor; a Sawyer task's "
+                                   "top and side views, hand and object together), with its last evaluation "
+                                   "paths. Needs an unnormalised ψ (--no-repr-norm or --preset paper)."),
 ) -> None:
     """Plot runs (learning curve, cells visited, trajectories on the maze over training) or ablations
     (mean ± standard error per variant)."""
@@ -660,36 +696,62 @@ def plot(
 
     if out is not None and len(dirs) > 1:
         fail(f"--out takes one directory; without it each plot goes to DIR/{'psi_norms' if psi_norms else 'plot'}.png")
-    for directory in dirs:
+    if out is not None:
+        check_output_file(out, "--out", ".png")
+    kinds = [plot_kind(directory, psi_norms) for directory in dirs]  # every directory checked before any is drawn
+    for directory, kind in zip(dirs, kinds):
         target = out if out is not None else directory / ("psi_norms.png" if psi_norms else "plot.png")
-        if psi_norms:
-            if not (directory / "checkpoint.json").exists():
-                fail(f"{directory} has no checkpoint to map ψ from (--psi-norms reads a run directory's checkpoint)")
-            try:
+        try:
+            if kind == "psi_norms":
                 analysis.plot_psi_norms(directory, target)
-            except ValueError as error:
-                fail(f"{directory}: {error}")
-        elif (directory / "ablation.json").exists():
-            plan, runs = analysis.read_ablation(directory)
-            if not runs:
-                fail(f"{directory} holds no finished run yet")
-            analysis.plot_comparison(runs, target, title=f"{plan['task']}: {directory.resolve().name}")
-        elif (directory / "metrics.jsonl").exists() and (directory / "config.json").exists():
-            if not (directory / "metrics.jsonl").read_text().strip():
-                fail(f"{directory} has no evaluation yet to plot")
-            analysis.plot_run(directory, target)
-        else:
-            fail(f"{directory} is neither a run directory (config.json, metrics.jsonl) nor an ablation directory "
-                 "(ablation.json)")
+            elif kind == "ablation":
+                plan, runs = analysis.read_ablation(directory)
+                analysis.plot_comparison(runs, target, title=f"{plan['task']}: {directory.resolve().name}")
+            else:
+                analysis.plot_run(directory, target)
+        except ValueError as error:
+            fail(f"{directory}: {error}")
         console.print(f"wrote {target}")
+
+
+def plot_kind(directory: Path, psi_norms: bool) -> str:
+    """What ``plot`` draws for ``directory`` ('psi_norms', 'ablation' or 'run'), or a one-line refusal."""
+    import analysis
+
+    is_run = (directory / "metrics.jsonl").exists() and (directory / "config.json").exists()
+    if (directory / "group.json").exists():
+        fail(f"{directory} is a group of seeds (group.json): plot each seed's directory, {directory}/seedN")
+    if psi_norms:
+        if not (directory / "checkpoint.json").exists():
+            fail(f"{directory} has no checkpoint to map ψ from (--psi-norms reads a run directory's checkpoint)")
+        return "psi_norms"
+    if (directory / "ablation.json").exists():
+        if not analysis.read_ablation(directory)[1]:
+            fail(f"{directory} holds no finished run yet")
+        return "ablation"
+    if is_run:
+        if not (directory / "metrics.jsonl").read_text().strip():
+            fail(f"{directory} has no evaluation yet to plot")
+        return "run"
+    fail(f"{directory} is neither a run directory (config.json, metrics.jsonl) nor an ablation directory "
+         "(ablation.json)")
+
+
+def check_output_file(path: Path, flag: str, suffix: str) -> None:
+    """Refuse, before any work, an output file that could not be written: the wrong kind, or no such folder."""
+    if path.suffix.lower() != suffix:
+        fail(f"{flag} writes a {suffix[1:].upper()} file: give a name ending in {suffix}; got {str(path)!r}")
+    if not path.parent.is_dir():
+        fail(f"{flag} {str(path)!r}: the folder {str(path.parent)!r} does not exist")
 
 
 @app.command("eval")
 def evaluate(
-    run: Path = typer.Argument(..., help="A run directory with a checkpoint."),
+    run: Path = typer.Argument(..., metavar="RUN", help="A run directory with a checkpoint.", show_default=False),
     episodes: int = typer.Option(20, min=1, help="Evaluation episodes."),
     seed: int = typer.Option(0, min=0, help="Seed of the evaluation episodes (and perturbations)."),
-    perturb: Optional[str] = typer.Option(None, help="Sawyer tasks: 'static' (object moved at the start), "
+    perturb: Optional[str] = typer.Option(None, metavar="static|dynamic|all",
+                                          help="Sawyer tasks: 'static' (object moved at the start), "
                                                      "'dynamic' (at t = 20 box, 50 peg and bin), or 'all': "
                                                      "unperturbed, static and dynamic on the same episodes, "
                                                      "each perturbed one with McNemar's exact p against "
@@ -701,10 +763,11 @@ def evaluate(
 
     if perturb is not None and perturb not in ("static", "dynamic", "all"):
         fail(f"--perturb must be one of static, dynamic, all; got {perturb!r}")
-    if video is not None and video.suffix.lower() != ".gif":
-        fail(f"--video writes a GIF: give a file name ending in .gif; got {str(video)!r}")
+    if video is not None:
+        check_output_file(video, "--video", ".gif")
     if not (run / "config.json").exists():
-        fail(f"{run} is not a run directory (no config.json)")
+        fail(f"{run} is a group of seeds (group.json): evaluate each seed's directory, {run}/seedN"
+             if (run / "group.json").exists() else f"{run} is not a run directory (no config.json)")
     kinds = [None, "static", "dynamic"] if perturb == "all" else [perturb]
     try:
         results = [analysis.evaluate_run(run, episodes, seed, kind, video if i == 0 else None)

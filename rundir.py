@@ -227,9 +227,9 @@ def take_lock(f, run_dir: Path) -> None:
 
 def keep_first_lines(path: Path, count: int) -> None:
     """Cut a log back to its first ``count`` lines (after a crash it may hold rows past the checkpoint)."""
-    lines = path.read_text().splitlines(keepends=True)[:count] if path.exists() else []
+    lines = path.read_bytes().splitlines(keepends=True)[:count] if path.exists() else []  # as written, byte for byte
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text("".join(lines))
+    tmp.write_bytes(b"".join(lines))
     os.replace(tmp, path)
 
 
@@ -258,7 +258,7 @@ class RunLogs:
         self.metrics, self.trajectories, *similarity_file = (open(run_dir / name, "a") for name in per_evaluation)
         self.similarity = similarity_file[0] if similarity_file else None
         self.episodes_file = open(run_dir / "episodes.csv", "a", newline="")
-        self.episodes = csv.writer(self.episodes_file)
+        self.episodes = csv.writer(self.episodes_file, lineterminator="\n")  # as the header: one line ending
         self.files = (self.metrics, self.trajectories, *similarity_file, self.episodes_file)
         self.tensorboard = TensorBoardEvents(run_dir / "tensorboard") if config.get("tensorboard") else None
 

@@ -297,6 +297,9 @@ def test_ablate_runs_end_to_end_and_plot_reads_it(tmp_path):
     assert refused.returncode == 2 and "already exists" in refused.stderr
 
     baseline = out / "algo=sac-her" / "seed0"
+    refused = cli("plot", str(baseline), str(tmp_path / "nowhere"))  # every directory checked before any is drawn
+    assert refused.returncode == 2 and "neither a run directory" in refused.stderr
+    assert not (baseline / "plot.png").exists()
     plotted = cli("plot", str(out), str(baseline))
     assert plotted.returncode == 0, plotted.stderr
     assert (out / "plot.png").read_bytes()[:8] == PNG_MAGIC
@@ -315,6 +318,8 @@ def test_ablate_runs_end_to_end_and_plot_reads_it(tmp_path):
      "--against must name a task other than --task 'impossible'; allowed: spiral, impossible-control"),
     (["ablate", "--grid", "task"], "unknown --grid axis 'task'"),
     (["plot", "nowhere"], "neither a run directory"),
+    (["plot", "nowhere", "--out", "x.txt"], "--out writes a PNG file: give a name ending in .png; got 'x.txt'"),
+    (["plot", "nowhere", "--out", "nodir/x.png"], "--out 'nodir/x.png': the folder 'nodir' does not exist"),
 ])
 def test_bad_ablation_and_plot_input_gets_one_line_and_exit_code_2(args, message, tmp_path):
     result = cli(*args, cwd=tmp_path)

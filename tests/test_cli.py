@@ -93,7 +93,13 @@ def test_tasks_table_shows_the_spiral_and_its_single_goal():
     (["train", "spiral", "--steps", "5000"], "--steps (5,000) is below --warmup-steps (14,000)"),
     (["train", "--steps", "20000"], "name the TASK to train on: spiral, impossible"),
     (["ablate", "--explore", "multi", "--steps", "5000"], "--steps (5,000) is below --warmup-steps (14,000)"),
+    (["ablate", "--explore", "single"], "--explore single is the default preset's own setting: nothing to compare; "
+                                        "name another: multi"),
+    (["ablate", "--actor-goals", "single", "--entropy", "off"], "--actor-goals single is the default preset's own"),
+    (["ablate", "--explore", "multi", "--out", "typo", "--resume"], "--resume: no ablation to resume in typo"),
     (["eval", "runs/none", "--perturb", "both"], "--perturb must be one of static, dynamic, all; got 'both'"),
+    (["eval", "runs/none", "--video", "clip.mp4"], "--video writes a GIF file: give a name ending in .gif"),
+    (["eval", "runs/none", "--video", "nodir/x.gif"], "--video 'nodir/x.gif': the folder 'nodir' does not exist"),
     (["train", "--resume"], "--resume needs --out DIR"),
     (["train", "--out", "run", "--resume", "--preset", "paper"], "--preset cannot be combined with --resume"),
     (["train", "--out", "run", "--resume"], "no checkpoint to resume in run"),
@@ -146,6 +152,22 @@ def test_resuming_a_group_with_other_seeds_is_refused_and_loses_nothing(tmp_path
     assert [p.name for p in group.iterdir()] == ["group.json"]
 
 
+def test_plot_and_eval_of_a_group_directory_point_to_its_seeds(tmp_path):
+    group = tmp_path / "group"
+    group.mkdir()
+    (group / "group.json").write_text('{"seeds": [0, 1], "groups": [[0, 1]]}')
+    for command in ("plot", "eval"):
+        result = sgcrl_mini(command, str(group))
+        assert result.returncode == 2 and result.stderr.count("\n") == 1
+        assert "is a group of seeds (group.json)" in result.stderr and f"{group}/seedN" in result.stderr
+    assert [p.name for p in group.iterdir()] == ["group.json"]
+
+
+def test_a_bare_command_prints_the_help_and_exits_0():
+    result = sgcrl_mini()
+    assert result.returncode == 0 and result.stderr == "" and "Commands" in result.stdout
+
+
 def test_an_existing_run_directory_is_not_overwritten(tmp_path):
     run_dir = tmp_path / "run"
     run_dir.mkdir()
@@ -157,15 +179,31 @@ def test_an_existing_run_directory_is_not_overwritten(tmp_path):
     assert (run_dir / "summary.json").read_text() == "precious"
 
 
-def test_ablate_resume_refuses_a_directory_that_holds_no_ablation(tmp_path):
+def test_ablate_neither_resumes_nor_forces_over_a_directory_that_holds_no_ablation(tmp_path):
     out = tmp_path / "not-an-ablation"
     out.mkdir()
     (out / "notes.txt").write_text("precious")
-    result = sgcrl_mini("ablate", "--explore", "multi", "--out", str(out), "--resume", cwd=tmp_path)
-    assert result.returncode == 2
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and "holds no ablation" in lines[0] and "--force" in lines[0]
-    assert [p.name for p in out.iterdir()] == ["notes.txt"]
+    for flag, message in (("--resume", "no ablation to resume"), ("--force", "--force overwrites only an ablation")):
+        result = sgcrl_mini("ablate", "--explore", "multi", "--out", str(out), flag, cwd=tmp_path)
+        assert result.returncode == 2
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and message in lines[0]
+        assert [p.name for p in out.iterdir()] == ["notes.txt"] and (out / "notes.txt").read_text() == "precious"
+
+
+def test_ablate_force_replaces_the_ablation_and_keeps_what_else_its_directory_holds(tmp_path):
+    out = tmp_path / "ablation"
+    args = ["ablate", "--explore", "multi", "--task", "open", "--seeds", "0", "--steps", "400", "--warmup-steps",
+            "200", "--batch-size", "8", "--hidden", "8,8", "--eval-every", "400", "--jobs", "1", "--out", str(out)]
+    assert sgcrl_mini(*args, cwd=tmp_path).returncode == 0
+    (out / "notes.txt").write_text("precious")
+    (out / "explore=multi" / "seed0" / "summary.json").write_text("stale")
+    result = sgcrl_mini(*args, "--force", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert (out / "notes.txt").read_text() == "precious"
+    assert json.loads((out / "explore=multi" / "seed0" / "summary.json").read_text())["finished"]  # not "stale"
+    assert {p.name for p in out.iterdir()} == {"ablation.json", "results.json", "comparison.png", "notes.txt",
+                                              "explore=single", "explore=multi"}
 
 
 def test_train_writes_a_complete_run_directory_and_force_replaces_it(tmp_path):
@@ -330,3 +368,25 @@ def test_tensorboard_events_hold_the_rows_of_metrics_jsonl_and_force_removes_the
         assert logged == [(row["env_steps"], pytest.approx(row[name])) for row in rows]
     assert sgcrl_mini("train", "open", "--out", str(run_dir), "--force", *TINY).returncode == 0
     assert not (run_dir / "tensorboard").exists()  # only when asked: --force leaves nothing of the old run
+
+
+def test_the_ablation_table_cuts_no_cell_on_a_narrow_terminal(monkeypatch):
+    import io
+
+    from rich.console import Console
+
+    import cli
+
+    row = dict(solved_interval=(0.0, 0.3), solved=1, seeds=[0, 1], final_eval_success=0.5, final_eval_success_se=0.1,
+               first_success_episode=3, first_success_episode_se=1, never_succeeded=0, cells_visited=5,
+               cells_visited_se=1, closest_goal_distance_cells=1, closest_goal_distance_cells_se=0.1,
+               critic_accuracy=0.3, critic_accuracy_se=0.01)
+    results = {"explore=single,actor_goals=single": row,
+               "explore=multi,actor_goals=mixed": dict(row, solved_p=1.0, cells_visited_p=0.5)}
+    for width in (80, 120):
+        monkeypatch.setattr(cli, "console", Console(width=width, file=io.StringIO()))
+        cli.print_results(results, "title")
+        text = cli.console.file.getvalue()
+        assert "…" not in text  # folded onto more lines, never cut
+        first_column = "".join(line.split("│")[1].strip() for line in text.splitlines() if line.startswith("│"))
+        assert first_column == "".join(results)  # each name whole, read down its column

@@ -45,7 +45,7 @@ def reference(tmp_path_factory):
 def assert_same_run(run_dir, reference):
     assert rows_without_time(run_dir) == rows_without_time(reference)
     for log in ("episodes.csv", "trajectories.jsonl", "similarity.jsonl"):
-        assert (run_dir / log).read_text() == (reference / log).read_text()
+        assert (run_dir / log).read_bytes() == (reference / log).read_bytes(), log  # line endings too
     # one goal-similarity row per evaluation, none repeated or lost across the interruption
     similarity_rows = (run_dir / "similarity.jsonl").read_text().splitlines()
     expected_steps = [row["env_steps"] for row in rows_without_time(reference)]
@@ -261,10 +261,14 @@ def test_a_raised_budget_is_saved_so_a_later_plain_resume_keeps_it(finished_run)
     assert raised.returncode == 0, raised.stderr
     assert json.loads((finished_run / "config.json").read_text())["env_steps"] == 8100
     assert json.loads((finished_run / "summary.json").read_text())["env_steps"] == 8200
+    before = snapshot(finished_run)
     for again in (["--resume"], ["--resume", "--steps", "8100"]):  # finished past its budget: nothing to train
         result = cli("--out", str(finished_run), *again)
         assert result.returncode == 0, result.stderr
-        assert json.loads((finished_run / "summary.json").read_text())["env_steps"] == 8200
+        assert "has finished its budget of 8,100 env steps: nothing to train" in result.stdout
+        assert snapshot(finished_run) == before  # not a byte rewritten, summary.json's times included
+    assert_refused(cli("--out", str(finished_run), "--resume", "--steps", "8000"), finished_run, before,
+                   "--steps (8,000) is below the 8,200 env steps the run has done")  # what it did, not its budget
 
 
 def test_resume_with_a_budget_below_the_steps_done_is_refused(finished_run):
@@ -307,6 +311,7 @@ def test_a_run_another_process_is_training_is_neither_resumed_nor_overwritten(fi
         assert snapshot(finished_run) == before
         ablation = tmp_path / "ablation"  # a seed of an ablation in use: the whole ablation is kept
         (ablation / "sgcrl").mkdir(parents=True)
+        (ablation / "ablation.json").write_text('{"variants": {"sgcrl": {}}}')
         seed_dir = finished_run.rename(ablation / "sgcrl" / "seed0")
         ablate = ["ablate", "--task", "open", "--explore", "multi", "--seeds", "0", "--out", str(ablation), "--force",
                   *RUN]
