@@ -505,8 +505,9 @@ def plot_psi_norms(run_dir: Path, path: Path | None = None, rollouts: int = 5) -
         if view.name == "floor":  # the walls hatched, not covered: the paper looks for them in the map
             rows, cols = task.walls.shape
             inside = task.walls[np.minimum(view.y.astype(int), rows - 1)][:, np.minimum(view.x.astype(int), cols - 1)]
-            ax.contourf(view.x, view.y, inside, levels=[0.5, 1.5], colors="none", hatches=["//"])
-            ax.contour(view.x, view.y, inside, levels=[0.5], colors="k", linewidths=0.6)
+            if inside.any():  # an open room has none to draw
+                ax.contourf(view.x, view.y, inside, levels=[0.5, 1.5], colors="none", hatches=["//"])
+                ax.contour(view.x, view.y, inside, levels=[0.5], colors="k", linewidths=0.6)
             ax.plot(task.goal[1], task.goal[0], "*", color="gold", markersize=16, markeredgecolor="k")
             ax.set_ylim(rows, 0)
         for states in trajectories:
