@@ -541,10 +541,10 @@ def ablate(
         variants = analysis.ablation_variants(base, varied)
     except ValueError as error:
         fail(str(error))
-    for axis, values in varied.items():
-        if all(value == getattr(base, axis) for value in values):
-            fail(f"{config_flag(axis)} {','.join(values)} is the {preset} preset's own setting: nothing to compare; "
-                 f"name another: {', '.join(v for v in analysis.AXES[axis] if v != getattr(base, axis))}")
+    if len(variants) < 2:  # every variant named is the preset's own setting
+        axis, values = next(iter(varied.items()))
+        fail(f"{config_flag(axis)} {','.join(values)} is the {preset} preset's own setting: nothing to compare; "
+             f"name another: {', '.join(v for v in analysis.AXES[axis] if v != getattr(base, axis))}")
     name = "-".join([axis for axis in varied if axis != "task"] + [task]) + (f"-against-{against}" if against else "")
     out = out if out is not None else Path("ablations") / name
     taken = out.exists() and any(out.iterdir())

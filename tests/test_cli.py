@@ -95,7 +95,7 @@ def test_tasks_table_shows_the_spiral_and_its_single_goal():
     (["ablate", "--explore", "multi", "--steps", "5000"], "--steps (5,000) is below --warmup-steps (14,000)"),
     (["ablate", "--explore", "single"], "--explore single is the default preset's own setting: nothing to compare; "
                                         "name another: multi"),
-    (["ablate", "--actor-goals", "single", "--entropy", "off"], "--actor-goals single is the default preset's own"),
+    (["ablate", "--actor-goals", "single", "--entropy", "adaptive"], "--actor-goals single is the default preset"),
     (["ablate", "--explore", "multi", "--out", "typo", "--resume"], "--resume: no ablation to resume in typo"),
     (["eval", "runs/none", "--perturb", "both"], "--perturb must be one of static, dynamic, all; got 'both'"),
     (["eval", "runs/none", "--video", "clip.mp4"], "--video writes a GIF file: give a name ending in .gif"),
