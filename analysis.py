@@ -504,7 +504,8 @@ def plot_psi_norms(run_dir: Path, path: Path | None = None, rollouts: int = 5) -
         fig.colorbar(image, ax=ax, label="‖ψ(g)‖²")
         if view.name == "floor":  # the walls hatched, not covered: the paper looks for them in the map
             rows, cols = task.walls.shape
-            inside = task.walls[np.minimum(view.y.astype(int), rows - 1)][:, np.minimum(view.x.astype(int), cols - 1)]
+            cells = tasks.cell_of(view_goals(task, "floor")[2], task.walls.shape)
+            inside = task.walls[cells[..., 0], cells[..., 1]]
             if inside.any():  # an open room has none to draw
                 ax.contourf(view.x, view.y, inside, levels=[0.5, 1.5], colors="none", hatches=["//"])
                 ax.contour(view.x, view.y, inside, levels=[0.5], colors="k", linewidths=0.6)
