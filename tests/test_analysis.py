@@ -501,6 +501,10 @@ def test_a_mazes_psi_norm_map_is_the_goal_encoders_squared_norm_over_its_floor()
     assert view.values.std() > 0
     x, y, goals = analysis.view_goals(task, "floor")
     np.testing.assert_array_equal(goals[i, j], [y[i], x[j]])  # rows down the first axis, columns across
+    wide = dataclasses.replace(task, layout=(".....",) * 3)  # 3 rows, 5 columns: the axes cannot be swapped
+    x, y, goals = analysis.view_goals(wide, "floor")
+    assert (len(x), len(y), goals.shape) == (51, 31, (31, 51, 2)) and x[-1] == 5.0 and y[-1] == 3.0
+    np.testing.assert_allclose(goals[30, 7], [3.0, 0.7], atol=1e-12)
     with pytest.raises(ValueError, match="allowed: floor"):
         analysis.view_goals(task, "top")
 

@@ -26,7 +26,8 @@ def test_version_prints_the_installed_version():
 def test_help_lists_the_commands():
     result = sgcrl_mini("--help")
     assert result.returncode == 0
-    assert all(command in result.stdout for command in ("tasks", "train", "ablate", "plot", "eval"))
+    commands = result.stdout.split("Commands:")[1].strip().splitlines()
+    assert [line.split()[0] for line in commands] == ["tasks", "train", "ablate", "plot", "eval"]
 
 
 def test_train_help_documents_every_config_field_with_its_values_from_config():
@@ -97,6 +98,8 @@ def test_tasks_table_shows_the_spiral_and_its_single_goal():
                                         "name another: multi"),
     (["ablate", "--actor-goals", "single", "--entropy", "adaptive"], "--actor-goals single is the default preset"),
     (["ablate", "--explore", "multi", "--out", "typo", "--resume"], "--resume: no ablation to resume in typo"),
+    # the default's own --actor-goals beside a real variant is accepted: the refusal is the later one of --resume
+    (["ablate", "--explore", "multi", "--actor-goals", "single", "--out", "typo", "--resume"], "no ablation to resume"),
     (["eval", "runs/none", "--perturb", "both"], "--perturb must be one of static, dynamic, all; got 'both'"),
     (["eval", "runs/none", "--video", "clip.mp4"], "--video writes a GIF file: give a name ending in .gif"),
     (["eval", "runs/none", "--video", "nodir/x.gif"], "--video 'nodir/x.gif': the folder 'nodir' does not exist"),
@@ -123,16 +126,23 @@ def test_eval_perturb_all_tests_each_perturbed_evaluation_against_the_unperturbe
     episode_success = {None: [True] * 9 + [False], "static": [False, False] + [True] * 7 + [False],
                        "dynamic": [True, True] + [False] * 8}
 
+    calls = []
+
     def evaluate_run(run, episodes, seed, perturb, video):
+        calls.append((seed, perturb, video))
         successes = sum(episode_success[perturb])
         return {"task": "sawyer-peg", "successes": successes, "success_rate": successes / episodes,
                 "ci95": analysis.wilson_interval(successes, episodes), "episode_success": episode_success[perturb]}
 
     monkeypatch.setattr(analysis, "evaluate_run", evaluate_run)
     (tmp_path / "config.json").write_text("{}")
-    result = CliRunner().invoke(cli.app, ["eval", str(tmp_path), "--episodes", "10", "--perturb", "all"])
+    video = tmp_path / "rollout.gif"
+    result = CliRunner().invoke(cli.app, ["eval", str(tmp_path), "--episodes", "10", "--perturb", "all",
+                                          "--seed", "7", "--video", str(video)])
     assert result.exit_code == 0, result.output
-    lines = result.output.strip().splitlines()
+    # pairing needs the same episodes: one seed for the three evaluations; the video is the unperturbed one's
+    assert calls == [(7, None, video), (7, "static", None), (7, "dynamic", None)]
+    lines = [line for line in result.output.strip().splitlines() if not line.startswith("wrote ")]
     assert [line.split(": success ")[1].split(" ")[0] for line in lines] == ["9/10", "7/10", "2/10"]
     assert "p = " not in lines[0]
     for line, kind in zip(lines[1:], ["static", "dynamic"]):
@@ -140,6 +150,20 @@ def test_eval_perturb_all_tests_each_perturbed_evaluation_against_the_unperturbe
         assert line.endswith(f", perturbation {kind}, p = {p:.2g} against unperturbed (McNemar, paired episodes)")
     assert ", p = 0.5 against" in lines[1]  # 2 pairs differ, both one way: 2 / 2^2
     assert ", p = 0.016 against" in lines[2]  # 7 pairs differ, all one way: 2 / 2^7 (Fisher's 0.0055 unpaired)
+
+
+def test_a_groups_closing_line_counts_the_finished_seeds_whose_best_evaluation_reached_0_9(capsys):
+    import cli
+
+    def summary(seed, best, final, finished=True):
+        return {"seed": seed, "best_eval_success": best, "final_eval_success": final, "finished": finished}
+
+    # solved once and lost (best, not final, counts); just short; exactly 0.9; solved but not finished; not started
+    summaries = [summary(0, 0.95, 0.2), summary(1, 0.89, 0.89), summary(2, 0.9, 0.9), summary(3, 1.0, 1.0, False),
+                 None]
+    cli.print_group_summary(summaries, ROOT / "group")
+    assert capsys.readouterr().out.strip().splitlines()[-1] == (
+        "solved (an evaluation with success >= 0.9) in 2 of 3 finished seeds, 5 in all")
 
 
 def test_resuming_a_group_with_other_seeds_is_refused_and_loses_nothing(tmp_path):
@@ -193,17 +217,18 @@ def test_ablate_neither_resumes_nor_forces_over_a_directory_that_holds_no_ablati
 
 def test_ablate_force_replaces_the_ablation_and_keeps_what_else_its_directory_holds(tmp_path):
     out = tmp_path / "ablation"
-    args = ["ablate", "--explore", "multi", "--task", "open", "--seeds", "0", "--steps", "400", "--warmup-steps",
-            "200", "--batch-size", "8", "--hidden", "8,8", "--eval-every", "400", "--jobs", "1", "--out", str(out)]
-    assert sgcrl_mini(*args, cwd=tmp_path).returncode == 0
+    args = ["ablate", "--task", "open", "--seeds", "0", "--steps", "400", "--warmup-steps", "200", "--batch-size",
+            "8", "--hidden", "8,8", "--eval-every", "400", "--jobs", "1", "--out", str(out)]
+    assert sgcrl_mini(*args, "--explore", "multi", cwd=tmp_path).returncode == 0
     (out / "notes.txt").write_text("precious")
-    (out / "explore=multi" / "seed0" / "summary.json").write_text("stale")
-    result = sgcrl_mini(*args, "--force", cwd=tmp_path)
+    (out / "plot.png").write_text("an old plot of the ablation")
+    # forced with another variant: the saved ablation's variants go (not only the new ones), the user's file stays
+    result = sgcrl_mini(*args, "--entropy", "off", "--force", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert (out / "notes.txt").read_text() == "precious"
-    assert json.loads((out / "explore=multi" / "seed0" / "summary.json").read_text())["finished"]  # not "stale"
     assert {p.name for p in out.iterdir()} == {"ablation.json", "results.json", "comparison.png", "notes.txt",
-                                              "explore=single", "explore=multi"}
+                                              "entropy=adaptive", "entropy=off"}
+    assert json.loads((out / "entropy=off" / "seed0" / "summary.json").read_text())["finished"]
 
 
 def test_train_writes_a_complete_run_directory_and_force_replaces_it(tmp_path):

@@ -123,6 +123,25 @@ def test_a_group_directory_holds_an_ordinary_run_directory_per_seed(reference):
     assert rows(reference / "seed0") != rows(reference / "seed1")
 
 
+def test_a_finished_group_resumed_at_its_budget_trains_nothing_and_rewrites_no_byte(tmp_path, reference):
+    import shutil
+
+    import rundir
+
+    group = tmp_path / "finished"
+    shutil.copytree(reference, group)
+
+    def files():  # every file of the group but the locks, which name the process that held a run last
+        return {p.relative_to(group): p.read_bytes() for p in sorted(group.rglob("*"))
+                if p.is_file() and p.name != rundir.LOCK}
+
+    before = files()
+    result = cli("--out", str(group), "--resume")
+    assert result.returncode == 0, result.stderr
+    assert "has finished its budget of 6,000 env steps: nothing to train" in result.stdout
+    assert files() == before
+
+
 def test_worker_processes_give_the_numbers_of_one_process(tmp_path, reference):
     result = cli("--seeds", "0-3", "--group-size", "2", "--jobs", "2", "--out", str(tmp_path / "two"), *TINY)
     assert result.returncode == 0, result.stderr

@@ -239,6 +239,32 @@ def gl_available():
     return bool(ctypes.util.find_library("OSMesa") or ctypes.util.find_library("EGL"))
 
 
+def test_plot_psi_norms_of_a_sawyer_run_draws_the_top_and_side_views_with_the_objects_paths(tmp_path):
+    import analysis
+    import sgcrl_mini as sm
+    import training
+
+    run = tmp_path / "bin"
+    config = sm.make_config("default", task="sawyer-bin", env_steps=600, num_envs=2, hidden=(16, 16), batch_size=8,
+                            warmup_steps=300, eval_every=300, eval_episodes=1, repr_norm=False)
+    training.train(config, run)
+    result = cli("plot", str(run), "--psi-norms")
+    assert result.returncode == 0, result.stderr
+    assert (run / "psi_norms.png").read_bytes().startswith(b"\x89PNG")
+    figure = analysis.plot_psi_norms(run)
+    top, side = (ax for ax in figure.axes if ax.get_title().startswith(("top view", "side view")))
+    assert top.get_title() == "top view at z = 0.03" and side.get_title() == "side view at y = 0.7"
+    logged = [np.array(row["states"]) for row in analysis.read_trajectories(run)]
+    assert len(logged) >= 2
+    # the object's path (state columns 4-6: x, y on the top view; x, z on the side view), not the hand's
+    for ax, up in ((top, 5), (side, 6)):
+        paths = [line for line in ax.get_lines() if len(line.get_xdata()) > 1]
+        assert len(paths) == len(logged)
+        for path, states in zip(paths, logged):
+            np.testing.assert_array_equal(path.get_xdata(), states[:, 4])
+            np.testing.assert_array_equal(path.get_ydata(), states[:, up])
+
+
 def cli(*args, **environment):
     env = {**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "200", **environment}
     return subprocess.run([sys.executable, "-m", "cli", *args], capture_output=True, text=True, env=env, cwd=ROOT)
@@ -264,10 +290,10 @@ def test_sawyer_smoke_run_trains_evaluates_perturbs_and_renders(tmp_path):
     assert lines[0] == each[0] and lines[1].startswith(each[1]) and lines[2].startswith(each[2])
     counts = [int(line.split("success ")[1].split("/")[0]) for line in lines]
     for line, count in zip(lines[1:], counts[1:]):
-        if count == counts[0] in (0, 2):  # every pair agrees
-            assert line.endswith(", p = 1 against unperturbed (McNemar, paired episodes)")
-        else:  # the p of these two episodes' pairs; test_cli checks the arithmetic on known pairs
-            assert " against unperturbed (McNemar, paired episodes)" in line
+        # Two paired episodes: p = 0.5 when both pairs differ the same way (0/2 against 2/2), else 1 (no pair
+        # differs, one does, or the two differ in opposite ways); test_cli checks the arithmetic on more pairs.
+        p = 0.5 if abs(count - counts[0]) == 2 else 1
+        assert line.endswith(f", p = {p:.2g} against unperturbed (McNemar, paired episodes)"), line
     if not gl_available():
         pytest.skip("no OpenGL library for offscreen rendering (install libosmesa6)")
     gif = tmp_path / "box.gif"
@@ -339,4 +365,5 @@ def test_psi_norm_views_put_hand_and_object_together_at_the_grasp_value(task):
     np.testing.assert_allclose([top.x[0], top.x[-1], top.y[0], top.y[-1], side.y[0], side.y[-1]],
                                [-0.5, 0.5, 0.2, 1.1, 0.0, 0.4], atol=1e-12)
     assert top.values.shape == (91, 101) and side.values.shape == (41, 101)
-    np.testing.assert_allclose(np.diff(top.y), 0.01) and np.testing.assert_allclose(np.diff(side.y), 0.01)
+    for spacing in (np.diff(top.x), np.diff(top.y), np.diff(side.x), np.diff(side.y)):
+        np.testing.assert_allclose(spacing, 0.01)
