@@ -86,7 +86,7 @@ class Config:
     infonce: str = _param("forward", "Direction of the InfoNCE softmax over the B×B logits, and of the "
                                      "logsumexp² regulariser: 'forward' = over the goals of each (s,a) row (the "
                                      "release's); 'backward' = over the (s,a) rows of each goal (Bastankhah et al. "
-                                     "2025); 'symmetric' = the mean of the two losses (as JaxGCRL's sym_infonce, "
+                                     "2026); 'symmetric' = the mean of the two losses (as JaxGCRL's sym_infonce, "
                                      "which sums them).")
     blocks: int = _param(0, "Residual depth of Wang et al. 2025 ('1000 Layer Networks'): N > 0 makes φ, ψ (or the "
                             "monolithic Q) and the policy torso Dense(width), LayerNorm, Swish, then N blocks of "

@@ -4,11 +4,12 @@ Read next to the paper (``single_goal_crl.tex``). The sections follow it:
 
 1. ``Config``: the hyperparameters of ``tab:hyperparameters``, and the presets (in ``config.py``).
 2. The episode buffer and geometric future goals (§Contrastive RL: "sampling a future state s_f = s_{t+Δ}").
-3. The critic: the inner product φ(s, a)·ψ(g), and the monolithic Q(s, a, g) ablation (``fig:monolithic``);
-   options, all off by default, bound it (repr_norm, layer_norm, energy) or deepen it (blocks).
+3. The networks: the critic, the inner product φ(s, a)·ψ(g), and the monolithic Q(s, a, g) ablation
+   (``fig:monolithic``), options, all off by default, bounding it (repr_norm, layer_norm, energy) or deepening it
+   (blocks); the actor π(a | s, g), a tanh-Gaussian.
 4. The critic loss, Eq. ``eq:critic-loss``: InfoNCE over the B×B logits plus 0.01·logsumexp² (option infonce:
    its direction).
-5. The actor and its loss, Eq. ``eq:actor-loss``.
+5. The actor loss, Eq. ``eq:actor-loss``.
 6. One pure, jitted update of ``(state, batch, key)``; K of them fused with ``lax.scan``.
 7. Alg. ``alg:ours``: collect with the single goal s*, update, evaluate on s*.
 
@@ -17,8 +18,9 @@ group of seeds at once, with its logs, checkpoints and counters, is ``training.p
 baselines are ``baselines.py``.
 
 The one idea of the paper is in ``collect_episodes``: every exploration episode is commanded with the same
-hard goal s*. That goal never enters a loss: the critic learns from future states of the agent's own episodes,
-and the actor from those and from other rows' future states.
+hard goal s*. That goal never enters the paper's losses: the critic learns from future states of the agent's own
+episodes, and the actor (its 'mixed' goals, as released) from those and from other rows' future states. The
+``actor_goals='single'`` option (the default preset's) asks the actor for s* itself.
 """
 
 from __future__ import annotations
@@ -44,8 +46,8 @@ class EpisodeBuffer(NamedTuple):
 
     observations: jax.Array  # (capacity, T + 1, obs_dim)
     actions: jax.Array  # (capacity, T, action_dim)
-    commanded_goals: jax.Array  # (capacity, goal_dim): the goal the episode was collected with
-    single_goals: jax.Array  # (capacity, goal_dim): its s*, the same unless goals were sampled
+    commanded_goals: jax.Array  # (capacity, obs_dim): the goal (a whole state) the episode was collected with
+    single_goals: jax.Array  # (capacity, obs_dim): its s*, the same unless goals were sampled
     size: jax.Array  # () int32: number of stored episodes
     insert_at: jax.Array  # () int32: slot of the next episode
 
@@ -54,8 +56,8 @@ class Batch(NamedTuple):
     state: jax.Array  # (B, obs_dim): s_t
     action: jax.Array  # (B, action_dim): a_t
     future_state: jax.Array  # (B, obs_dim): s_{t+Δ}, the positive goal of row i
-    commanded_goal: jax.Array  # (B, goal_dim): the goal its episode was collected with
-    single_goal: jax.Array  # (B, goal_dim): its episode's s* (the evaluation goal)
+    commanded_goal: jax.Array  # (B, obs_dim): the goal its episode was collected with
+    single_goal: jax.Array  # (B, obs_dim): its episode's s* (the evaluation goal)
 
 
 def init_buffer(capacity: int, episode_length: int, obs_dim: int, action_dim: int) -> EpisodeBuffer:
@@ -330,7 +332,8 @@ def policy_gaussian(params: Params, state, goal) -> tuple[jax.Array, jax.Array]:
 
 
 def sample_action(params: Params, state, goal, key) -> tuple[jax.Array, jax.Array]:
-    """a = tanh(u), u ~ N(mean, std), reparameterised; returns (action, log π(a | s, g))."""
+    """a = tanh(u), u ~ N(mean, std), reparameterised; returns (action, log π(a | s, g)), by the exact change
+    of variables (the release clips a to ±0.999 first; docs/algorithm.md)."""
     mean, std = policy_gaussian(params, state, goal)
     noise = jax.random.normal(key, mean.shape, mean.dtype)
     u = mean + std * noise
@@ -421,8 +424,7 @@ def actor_loss(policy_params: Params, critic_params: Params, log_alpha: jax.Arra
     states, goals, rows = actor_goals(batch, config)
     actions, log_prob = sample_action(policy_params, states, goals[rows], key)
     values = critic_value(critic_params, states, actions, goals, config.energy, rows)
-    alpha = 0.0 if config.entropy == "off" else jnp.exp(log_alpha)
-    loss = jnp.mean(alpha * log_prob - values)
+    loss = jnp.mean(entropy_coefficient(log_alpha, config) * log_prob - values)
     return loss, {"actor_loss": loss, **policy_metrics(policy_params, states, goals[rows], log_prob)}
 
 
@@ -435,8 +437,14 @@ def policy_metrics(policy_params: Params, states, goals, log_prob) -> dict:
             "policy_saturation": jnp.mean(jnp.max(jnp.abs(mean), axis=-1) > 5.0)}
 
 
+def entropy_coefficient(log_alpha: jax.Array, config: Config) -> jax.Array:
+    """α: 0 with ``entropy='off'`` (as released), else exp(log α) (1 for 'fixed', learnt for 'adaptive')."""
+    return jnp.zeros(()) if config.entropy == "off" else jnp.exp(log_alpha)
+
+
 def alpha_loss(log_alpha: jax.Array, entropy: jax.Array, target_entropy: float) -> jax.Array:
-    """α·(H - target): α shrinks while the entropy H is above target (the adaptive option)."""
+    """α·(H - target): α shrinks while the entropy H is above target (the adaptive option). H is estimated on
+    the actor's own rows (the release draws fresh actions on the batch's rows; docs/algorithm.md)."""
     return jnp.exp(log_alpha) * jax.lax.stop_gradient(entropy - target_entropy)
 
 
@@ -476,7 +484,7 @@ def new_train_state(critic_params: Params, policy_params: Params, config: Config
 def update(state: TrainState, batch: Batch, key: jax.Array, config: Config) -> tuple[TrainState, dict]:
     """One SGD step on the critic and the actor (and α). The actor is scored by the pre-update critic, held
     fixed by ``stop_gradient``: one gradient of the sum of the two losses is each loss's own gradient, and
-    lets XLA compute ψ of the future goals once for both."""
+    with the 'mixed' actor goals (the future states) lets XLA compute ψ of those goals once for both."""
 
     def losses(critic_params, policy_params):
         critic, critic_metrics = critic_loss(critic_params, batch, config)
@@ -490,8 +498,7 @@ def update(state: TrainState, batch: Batch, key: jax.Array, config: Config) -> t
     if config.entropy == "adaptive":
         alpha_grad = jax.grad(alpha_loss)(state.log_alpha, metrics["entropy"], config.target_entropy)
     new_state = apply_gradients(state, config, critic_grads, policy_grads, alpha_grad)
-    alpha = jnp.zeros(()) if config.entropy == "off" else jnp.exp(state.log_alpha)
-    return new_state, {**metrics, "alpha": alpha}
+    return new_state, {**metrics, "alpha": entropy_coefficient(state.log_alpha, config)}
 
 
 def apply_gradients(state: TrainState, config: Config, critic_grads: Params, policy_grads: Params,
@@ -531,14 +538,16 @@ def train_steps(state: TrainState, buffer: EpisodeBuffer, key: jax.Array, config
     episode_length = buffer.actions.shape[1]
     key, key_episode, key_shift = jax.random.split(key, 3)
     # batches="episodes": the release's transposed episode batches. The call draws B episodes, each
-    # at a random shift, and its updates walk through consecutive time steps of those same B episodes.
+    # at a random shift, and its updates walk through consecutive time steps of those same B episodes
+    # (with iid batches the two draws are unused, and XLA drops them).
     episode = jax.random.randint(key_episode, (config.batch_size,), 0, buffer.size)
     shift = jax.random.randint(key_shift, (config.batch_size,), 0, episode_length)
 
     def one_update(state, inputs):
-        key, k = inputs
+        key, update_index = inputs
         key_batch, key_update = jax.random.split(key)
-        rows = (episode, (shift + k) % episode_length) if config.batches == "episodes" else (None, None)
+        rows = ((episode, (shift + update_index) % episode_length) if config.batches == "episodes"
+                else (None, None))
         return step(state, buffer, key_batch, key_update, config, rows)
 
     inputs = (jax.random.split(key, num_updates), jnp.arange(num_updates))
@@ -562,8 +571,8 @@ policy_greedy = jax.jit(greedy_action)
 class Episodes(NamedTuple):
     observations: np.ndarray  # (N, T + 1, obs_dim)
     actions: np.ndarray  # (N, T, action_dim)
-    commanded_goals: np.ndarray  # (N, goal_dim)
-    single_goals: np.ndarray  # (N, goal_dim): each episode's s* (its commanded goal unless goals were sampled)
+    commanded_goals: np.ndarray  # (N, obs_dim)
+    single_goals: np.ndarray  # (N, obs_dim): each episode's s* (its commanded goal unless goals were sampled)
     success: np.ndarray  # (N,) bool: reached the commanded goal at some step after an action
     single_goal_success: np.ndarray  # (N,) bool: reached s* (the same as success unless goals were sampled)
     min_distance: np.ndarray  # (N,) closest Euclidean distance to the commanded goal
