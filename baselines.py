@@ -110,6 +110,7 @@ def sac_update(state: TrainState, batch: Transitions, key: jax.Array, config: Co
 
 
 def sac_step(state: TrainState, buffer: EpisodeBuffer, key_batch: jax.Array, key_update: jax.Array,
-             config: Config, rows: tuple) -> tuple[TrainState, dict]:
-    """One SAC update on transitions drawn from the buffer: ``sgcrl_mini.train_steps``' step for a baseline."""
-    return sac_update(state, sample_transitions(buffer, key_batch, config, *rows), key_update, config)
+             config: Config, episode_times: tuple) -> tuple[TrainState, dict]:
+    """One SAC update on transitions drawn from the buffer (at ``episode_times``, as ``sgcrl_mini.sgcrl_step``):
+    ``sgcrl_mini.train_steps``' step for a baseline."""
+    return sac_update(state, sample_transitions(buffer, key_batch, config, *episode_times), key_update, config)

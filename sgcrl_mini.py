@@ -522,9 +522,10 @@ def apply_gradients(state: TrainState, config: Config, critic_grads: Params, pol
 
 
 def sgcrl_step(state: TrainState, buffer: EpisodeBuffer, key_batch: jax.Array, key_update: jax.Array,
-               config: Config, rows: tuple) -> tuple[TrainState, dict]:
-    """One SGCRL update on a batch of future goals drawn from the buffer (at the given ``rows``, or fresh)."""
-    batch = sample_batch(buffer, key_batch, config.batch_size, config.gamma, *rows)
+               config: Config, episode_times: tuple) -> tuple[TrainState, dict]:
+    """One SGCRL update on a batch of future goals drawn from the buffer: at the rows' given ``episode_times``
+    = (episode, t), or drawn afresh for (None, None)."""
+    batch = sample_batch(buffer, key_batch, config.batch_size, config.gamma, *episode_times)
     return update(state, batch, key_update, config)
 
 
@@ -546,9 +547,9 @@ def train_steps(state: TrainState, buffer: EpisodeBuffer, key: jax.Array, config
     def one_update(state, inputs):
         key, update_index = inputs
         key_batch, key_update = jax.random.split(key)
-        rows = ((episode, (shift + update_index) % episode_length) if config.batches == "episodes"
-                else (None, None))
-        return step(state, buffer, key_batch, key_update, config, rows)
+        episode_times = ((episode, (shift + update_index) % episode_length) if config.batches == "episodes"
+                         else (None, None))
+        return step(state, buffer, key_batch, key_update, config, episode_times)
 
     inputs = (jax.random.split(key, num_updates), jnp.arange(num_updates))
     state, metrics = jax.lax.scan(one_update, state, inputs)
