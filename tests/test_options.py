@@ -106,6 +106,10 @@ def test_all_options_off_give_one_updates_losses_and_gradients_bit_for_bit():
     for a, b in zip(jax.tree.leaves(new_state.policy_params), jax.tree.leaves(expected)):
         assert np.allclose(a, b, rtol=0, atol=1e-7)
     assert not np.allclose(jax.tree.leaves(new_state.policy_params)[0], jax.tree.leaves(policy)[0], atol=1e-5)
+    # and the new critic is the same Adam step on the released critic loss's gradient
+    steps, _ = adam.update(jax.grad(reference_critic_loss)(critic, batch, config), adam.init(critic))
+    for a, b in zip(jax.tree.leaves(new_state.critic_params), jax.tree.leaves(optax.apply_updates(critic, steps))):
+        assert np.allclose(a, b, rtol=0, atol=1e-7)
 
 
 # -------------------------------------------------------------------------------------------- repr_norm

@@ -12,6 +12,7 @@ import pytest
 
 import rundir
 import sgcrl_mini as sm
+import tasks
 import training
 
 KEY = jax.random.key(0)
@@ -76,6 +77,11 @@ def test_rows_come_from_stored_episodes_only_and_their_futures_from_the_truncate
     future = np.asarray(sm.sample_batch(buffer, KEY, n, gamma, jnp.zeros(n, int), jnp.zeros(n, int)).future_state)
     pmf = gamma ** np.arange(1, 11) / np.sum(gamma ** np.arange(1, 11))
     assert np.abs(np.bincount(future[:, 1].astype(int), minlength=11)[1:] / n - pmf).max() < 0.01
+    # from t = 7 only s_8..s_10 lie ahead: the truncation is at the episode's end, not 10 steps on (JAX would
+    # clamp an index past s_10 onto it: P(s_10) would be 0.60 instead of γ³ / (γ + γ² + γ³) = 0.262)
+    future = np.asarray(sm.sample_batch(buffer, KEY, n, gamma, jnp.zeros(n, int), jnp.full(n, 7)).future_state)
+    pmf = gamma ** np.arange(1, 4) / np.sum(gamma ** np.arange(1, 4))
+    assert np.abs(np.bincount(future[:, 1].astype(int), minlength=11)[8:] / n - pmf).max() < 0.01
 
 
 def test_rows_can_be_fixed_to_given_episodes_and_times():
@@ -85,13 +91,13 @@ def test_rows_can_be_fixed_to_given_episodes_and_times():
     assert np.all(np.asarray(batch.future_state)[:, 1] > np.asarray(t))
 
 
-def batches_of_fused_updates(monkeypatch, config, num_updates):
-    """The s_t of every row of every batch that ``train_steps``' fused updates train on, (updates, B, 2): the
-    update is replaced by one that records its batch (observation k of episode e is (e, k))."""
+def batches_of_fused_updates(monkeypatch, config, num_updates, field="state"):
+    """The s_t (or another ``field``) of every row of every batch that ``train_steps``' fused updates train on,
+    (updates, B, 2): the update is replaced by one that records its batch (observation k of episode e is (e, k))."""
     seen = []
 
     def record(state, batch, key, config):
-        jax.debug.callback(lambda rows: seen.append(np.asarray(rows)), batch.state, ordered=True)
+        jax.debug.callback(lambda rows: seen.append(np.asarray(rows)), getattr(batch, field), ordered=True)
         return state, {}
 
     monkeypatch.setattr(sm, "update", record)
@@ -111,6 +117,18 @@ def test_iid_batches_draw_fresh_episodes_and_times_for_every_update(monkeypatch)
     rows = batches_of_fused_updates(monkeypatch, small_config(), 12)
     assert not (rows[1:, :, 0] == rows[0, :, 0]).all(axis=1).any()
     assert not (rows[1:, :, 1] == (rows[:-1, :, 1] + 1) % 10).all(axis=1).any()
+
+
+@pytest.mark.parametrize("gamma", [0.99, 0.5])
+def test_the_training_batches_draw_their_future_goals_with_the_configs_discount(monkeypatch, gamma):
+    """From s_t of a 10-step episode, E[Δ] = Σ k γ^k / Σ γ^k over k = 1..10 - t, averaged over t = 0..9:
+    1.73 at γ = 0.5, 3.22 at 0.99 (an update that sampled with another γ than ``config.gamma`` fails one)."""
+    config = small_config(gamma=gamma, batch_size=256)
+    states = batches_of_fused_updates(monkeypatch, config, 50)
+    futures = batches_of_fused_updates(monkeypatch, config, 50, "future_state")
+    horizons = [np.arange(1, h + 1) for h in range(10, 0, -1)]  # the steps ahead of t = 0, ..., 9
+    expected = np.mean([np.sum(k * gamma**k) / np.sum(gamma**k) for k in horizons])
+    assert np.mean(futures[..., 1] - states[..., 1]) == pytest.approx(expected, rel=0.02)
 
 
 def test_episode_batches_train_like_iid_batches():
@@ -244,6 +262,30 @@ def test_refresh_every_drives_one_episode_with_successive_policies():
     assert not np.array_equal(unrefreshed.actions[:, 40:], fused.actions[:, 40:])
 
 
+def test_an_episode_that_starts_within_reach_of_its_goal_and_leaves_has_not_succeeded():
+    """Success counts the states after an action, never the reset state (a sampled start may fall in the goal's
+    disc): from (9.6, 10.5), 0.64 from s* = (10, 10), straight up the spiral's last corridor and away."""
+    envs = tasks.get_task("spiral").make_envs(1, 0)
+    envs.action_noise = 0.0
+    reset = envs.reset
+
+    def reset_near_the_goal(multi_goal=False):
+        states, goals = reset(multi_goal)
+        envs.states = np.array([[9.6, 10.5]])
+        return envs.states.copy(), goals
+
+    envs.reset = reset_near_the_goal
+    episodes = sm.collect_episodes(envs, lambda s, g, t: np.array([[-1.0, 0.0]]), multi_goal=False)
+    assert episodes.observations[0, 0].tolist() == [9.6, 10.5] and episodes.observations[0, 1, 0] < 9.0
+    assert not episodes.success[0] and not episodes.single_goal_success[0]
+    assert episodes.min_distance[0] == pytest.approx(np.hypot(0.4, 0.5))  # the start is still the closest
+    # the fused rollout's episodes (training.maze_episodes) follow the same rule
+    fused = training.maze_episodes(envs, episodes.observations[:, 0], episodes.commanded_goals,
+                                   episodes.observations[:, 1:].transpose(1, 0, 2), episodes.actions.transpose(1, 0, 2))
+    assert not fused.success[0] and not fused.single_goal_success[0]
+    assert fused.min_distance[0] == episodes.min_distance[0]
+
+
 def test_refresh_every_updates_within_the_episode_and_pays_the_same_updates(tmp_path):
     base = small_config(task="open", env_steps=2_400, num_envs=4, warmup_steps=400, eval_every=400,
                         eval_episodes=2, updates_per_env_step=1.0, updates_per_call=10)
@@ -325,6 +367,11 @@ def test_policy_head_soft_clips_the_mean_and_floors_the_std():
     mean, std = sm.policy_gaussian(params, batch.state, batch.future_state)
     assert np.abs(mean).max() <= 10.0 and np.abs(mean).max() > 9.0
     assert np.allclose(std, 1e-6, rtol=1e-3)
+    # soft, not hard: a head whose output is the bias (5, -20) gives 10·tanh(b / 10) = (4.621, -9.640)
+    params["mean"][0]["w"] = params["mean"][0]["w"] * 0
+    params["mean"][0]["b"] = jnp.array([5.0, -20.0])
+    mean, _ = sm.policy_gaussian(params, batch.state, batch.future_state)
+    np.testing.assert_allclose(mean, np.tile([4.6211716, -9.6402758], (len(mean), 1)), rtol=1e-5)
 
 
 def test_sampled_log_prob_is_the_tanh_change_of_variables():

@@ -60,16 +60,16 @@ def test_monolithic_similarity_is_q_of_the_greedy_action_with_no_cosine():
 
 def test_summaries_split_visited_from_unvisited_cells_and_find_the_peak():
     cells = np.array([[0, 0], [0, 1], [1, 1], [2, 3]])
-    value = np.array([1.0, 3.0, 50.0, -4.0])
-    cosine = np.array([0.1, 0.3, 0.9, -0.5])
+    value = np.array([1.0, 60.0, 50.0, -4.0])  # the largest value on a visited cell, the unvisited one's below it
+    cosine = np.array([0.1, 0.3, 0.9, -0.1])
     visited = np.array([True, True, False, False])
     summary = training.similarity_summary(cells, value, cosine, visited)
-    assert summary["similarity/visited_mean"] == 2.0
+    assert summary["similarity/visited_mean"] == 30.5
     assert summary["similarity/unvisited_mean"] == 23.0
     assert summary["similarity/unvisited_max"] == 50.0
-    assert summary["similarity/peak_cell"] == [1, 1]
+    assert summary["similarity/peak_cell"] == [0, 1]  # over every cell
     assert summary["similarity/cosine_visited_mean"] == pytest.approx(0.2)
-    assert summary["similarity/cosine_unvisited_mean"] == pytest.approx(0.2)
+    assert summary["similarity/cosine_unvisited_mean"] == pytest.approx(0.4)
     everything = training.similarity_summary(cells, value, cosine, np.ones(4, bool))
     assert everything["similarity/unvisited_mean"] is None and everything["similarity/unvisited_max"] is None
     monolithic = training.similarity_summary(cells, value, np.full(4, np.nan), visited)

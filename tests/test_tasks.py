@@ -1,5 +1,7 @@
 """The point-maze facts of the paper and its release, one test each."""
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -95,13 +97,26 @@ def test_states_stay_inside_the_maze_bounds():
     for _ in range(3):
         states, _ = envs.step(np.array([[0.0, 1.0]]))
     assert 10.9 <= states[0, 1] <= 11.0
+    # the bound itself is inside, and belongs to the last cell; a hair past it is outside
+    walls = jnp.asarray(tasks.get_task("spiral").walls)
+    assert not bool(tasks.is_blocked(jnp.array([1.5, 11.0]), walls))
+    with jax.enable_x64(True):
+        assert bool(tasks.is_blocked(jnp.array([1.5, 11.0 + 1e-9], jnp.float64), walls))
+    assert tasks.cell_of(np.array([10.0, 11.0]), (11, 11)).tolist() == [10, 10]
 
 
 def test_success_is_within_radius_one_of_the_goal():
+    envs = spiral_envs(3)
+    envs.action_noise = 0.0
+    envs.states = np.array([[10.0, 9.05], [10.0, 8.95], [9.0, 10.0]])  # 0.95, 1.05 and exactly 1 from (10, 10)
+    _, reached = envs.step(np.zeros((3, 2)))
+    assert reached.tolist() == [True, False, False]  # strictly within 1.0
+    # judged on the state after the action: into the goal's disc from outside it, and out of it from inside
     envs = spiral_envs(2)
     envs.action_noise = 0.0
-    envs.states = np.array([[10.0, 9.05], [10.0, 8.95]])  # 0.95 and 1.05 from (10, 10)
-    _, reached = envs.step(np.zeros((2, 2)))
+    envs.states = np.array([[8.5, 10.5], [9.5, 10.5]])  # 1.58 and 0.71 from (10, 10)
+    states, reached = envs.step(np.array([[1.0, 0.0], [-1.0, 0.0]]))
+    np.testing.assert_allclose(states, [[9.5, 10.5], [8.5, 10.5]], atol=1e-9)
     assert reached.tolist() == [True, False]
 
 
