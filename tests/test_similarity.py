@@ -112,6 +112,10 @@ def test_the_logged_map_is_the_critic_evaluated_by_hand_at_every_free_cell(small
     visited = np.zeros(walls.shape, bool)
     visited[tuple(np.array(rows[-1]["visited"]).T)] = True
     assert visited.sum() == metrics[-1]["train/cells_visited"]
+    arrays, _ = rundir.read_checkpoint(run_dir)  # every state of every episode so far (the buffer holds them all)
+    stored = arrays["['buffer'].observations"][:int(arrays["['buffer'].size"])]
+    stored_cells = {tuple(c) for c in tasks.cell_of(stored.reshape(-1, 2), walls.shape)}
+    assert stored_cells == {tuple(c) for c in rows[-1]["visited"]}
     free = walls == 0
     assert metrics[-1]["similarity/visited_mean"] == pytest.approx(value[free & visited].mean(), rel=1e-3)
     assert metrics[-1]["similarity/peak_cell"] == list(np.unravel_index(np.nanargmax(value), walls.shape))
