@@ -291,7 +291,7 @@ def train(
         summaries = execute_plan(plan, config, run_dir, workers, backend)
     if not all(s is not None and s["finished"] for s in summaries):
         console.print(f"stopped before the end of the budget; checkpoints are saved. Resume with:\n"
-                      f"  sgcrl-mini train {config.task} --out {run_dir} --resume")
+                      f"  sgcrl-mini train {config.task} --out {run_dir} --resume", soft_wrap=True)
         raise typer.Exit(130)
 
 
@@ -632,7 +632,7 @@ def ablate(
                   if launch.seed_status(out / v / f"seed{s}", variants[v].env_steps) != ("done",)]
     if unfinished:
         console.print(f"stopped with {len(unfinished)} run(s) unfinished; continue with: "
-                      f"sgcrl-mini ablate ... --out {out} --resume")
+                      f"sgcrl-mini ablate ... --out {out} --resume", soft_wrap=True)
         raise typer.Exit(130)
 
     runs = {variant: [analysis.read_run(out / variant / f"seed{s}") for s in seed_list] for variant in variants}
@@ -640,7 +640,7 @@ def ablate(
     rundir.write_json_atomic(out / "results.json", {"plan": plan, "results": results})
     analysis.plot_comparison(runs, out / "comparison.png", title=f"{task}: {name}")
     print_results(results, title=f"{task}, {len(seed_list)} seeds, {base.env_steps:,} env steps per run")
-    console.print(f"wrote {out / 'results.json'} and {out / 'comparison.png'}")
+    console.print(f"wrote {out / 'results.json'} and {out / 'comparison.png'}", soft_wrap=True)
 
 
 ABLATION_FILES = ("ablation.json", "results.json", "comparison.png", "plot.png")
@@ -711,7 +711,7 @@ def plot(
                 analysis.plot_run(directory, target)
         except ValueError as error:
             fail(f"{directory}: {error}")
-        console.print(f"wrote {target}")
+        console.print(f"wrote {target}", soft_wrap=True)
 
 
 def plot_kind(directory: Path, psi_norms: bool) -> str:
@@ -783,7 +783,7 @@ def evaluate(
             line += f", p = {p:.2g} against unperturbed (McNemar, paired episodes)"
         console.print(line, soft_wrap=True)  # one line per evaluation, whatever the width
     if video is not None:
-        console.print(f"wrote {video}")
+        console.print(f"wrote {video}", soft_wrap=True)  # a path to copy: never broken over lines
 
 
 if __name__ == "__main__":

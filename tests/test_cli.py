@@ -136,13 +136,14 @@ def test_eval_perturb_all_tests_each_perturbed_evaluation_against_the_unperturbe
 
     monkeypatch.setattr(analysis, "evaluate_run", evaluate_run)
     (tmp_path / "config.json").write_text("{}")
-    video = tmp_path / "rollout.gif"
+    video = tmp_path / f"rollout-{'of-a-long-name-' * 12}.gif"  # wider than any console
     result = CliRunner().invoke(cli.app, ["eval", str(tmp_path), "--episodes", "10", "--perturb", "all",
                                           "--seed", "7", "--video", str(video)])
     assert result.exit_code == 0, result.output
     # pairing needs the same episodes: one seed for the three evaluations; the video is the unperturbed one's
     assert calls == [(7, None, video), (7, "static", None), (7, "dynamic", None)]
-    lines = [line for line in result.output.strip().splitlines() if not line.startswith("wrote ")]
+    *lines, wrote = result.output.strip().splitlines()
+    assert wrote == f"wrote {video}"  # whole, however long the path
     assert [line.split(": success ")[1].split(" ")[0] for line in lines] == ["9/10", "7/10", "2/10"]
     assert "p = " not in lines[0]
     for line, kind in zip(lines[1:], ["static", "dynamic"]):
