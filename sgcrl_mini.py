@@ -4,9 +4,9 @@ Read next to the paper (``single_goal_crl.tex``). The sections follow it:
 
 1. ``Config``: the hyperparameters of ``tab:hyperparameters``, and the presets (in ``config.py``).
 2. The episode buffer and geometric future goals (§Contrastive RL: "sampling a future state s_f = s_{t+Δ}").
-3. The networks: the critic, the inner product φ(s, a)·ψ(g), and the monolithic Q(s, a, g) ablation
-   (``fig:monolithic``), options, all off by default, bounding it (repr_norm, layer_norm, energy) or deepening it
-   (blocks); the actor π(a | s, g), a tanh-Gaussian.
+3. The networks. The critic is the inner product φ(s, a)·ψ(g), or the monolithic Q(s, a, g) of the ablation
+   (``fig:monolithic``); options, all off by default, bound it (repr_norm, layer_norm, energy) or deepen it
+   (blocks). The actor π(a | s, g) is a tanh-Gaussian.
 4. The critic loss, Eq. ``eq:critic-loss``: InfoNCE over the B×B logits plus 0.01·logsumexp² (option infonce:
    its direction).
 5. The actor loss, Eq. ``eq:actor-loss``.
