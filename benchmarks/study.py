@@ -15,11 +15,13 @@ cells visited at 1M, 2M, 4M env steps and at the end, and how many seeds' last 1
 stochastic policy) reached s* at all, with the largest such success rate. Per seed (on stderr, one JSON line
 each), also how many evaluations had success >= 0.9, how many training episodes reached s* and the last that
 did, the success of the last 1,000 episodes on their own commanded goals (differs from s* under --explore
-multi), where the last evaluation ended (cells along the maze from s*), the last policy std and α, and the
-critic's categorical accuracy on its own replay batches (the mean of the last 10 logged rows; chance 1/B). Env
-steps, not wall time, compare settings: the seeds of a group share one wall clock. ``--at ENV_STEPS`` reads
-every run as if it had stopped there (its logged rows and episodes up to that many env steps), so that a longer
-run can be set beside a shorter one at the same budget.
+multi), on a maze the median and s.d. of those episodes' closest approach to s* (episodes.csv's
+``closest_goal_distance_cells``: an s.d. near 0 says the policy repeats one path), where the last evaluation
+ended (cells along the maze from s*), the last policy std and α, and the critic's categorical accuracy on its
+own replay batches (the mean of the last 10 logged rows; chance 1/B). Env steps, not wall time, compare
+settings: the seeds of a group share one wall clock. ``--at ENV_STEPS`` reads every run as if it had stopped
+there (its logged rows and episodes up to that many env steps), so that a longer run can be set beside a
+shorter one at the same budget.
 """
 
 import csv
@@ -55,6 +57,8 @@ def seed_facts(run_dir: Path, at: float = float("inf")) -> dict:
     first = successes[0] if successes else None
     late = [e["single_goal_success"] == "1" for e in episodes[-LATE_EPISODES:]]
     late_own = [e["success"] == "1" for e in episodes[-LATE_EPISODES:]]  # the commanded goal: s* unless multi
+    late_closest = [float(e["closest_goal_distance_cells"]) for e in episodes[-LATE_EPISODES:]
+                    if e.get("closest_goal_distance_cells")]  # cells from s*; empty off a maze
     solved = next((r for r in rows if r["eval/success"] >= SOLVED), None)
 
     def cells_at(env_steps: int):
@@ -78,6 +82,8 @@ def seed_facts(run_dir: Path, at: float = float("inf")) -> dict:
             # How often the stochastic policy of training reaches s* now, beside the greedy one of evaluation.
             "late_training_success": sum(late) / max(len(late), 1),
             "late_own_goal_success": sum(late_own) / max(len(late_own), 1),
+            "late_closest_cells": statistics.median(late_closest) if late_closest else None,
+            "late_closest_cells_sd": statistics.pstdev(late_closest) if late_closest else None,
             "last_eval_distance_cells": rows[-1]["eval/final_goal_distance_cells"],
             "policy_std": rows[-1]["train/policy_std"], "alpha": rows[-1]["train/alpha"],
             "late_categorical_accuracy": late_critic_accuracy(rows),  # on its own replay, chance 1/B

@@ -180,16 +180,20 @@ def test_study_reads_a_seeds_evaluations_and_successful_episodes(tmp_path):
     (tmp_path / "metrics.jsonl").write_text("".join(json.dumps(row) + "\n" for row in rows))
     (tmp_path / "config.json").write_text(json.dumps({"seed": 7}))
     reached = {3, 4, 12}  # training episodes that reached s*, 10 env steps each
-    (tmp_path / "episodes.csv").write_text("episode,env_steps,single_goal_success,success\n" + "".join(
-        f"{e},{10 * (e + 1)},{int(e in reached)},{int(e in reached)}\n" for e in range(20)))
+    closest = [40 - 2 * e for e in range(10)] + [5] * 10  # cells from s* at each episode's nearest: 40 ... 22, 5 ...
+    (tmp_path / "episodes.csv").write_text("episode,env_steps,single_goal_success,success,closest_goal_distance_cells\n"
+                                           + "".join(f"{e},{10 * (e + 1)},{int(e in reached)},{int(e in reached)},"
+                                                     f"{closest[e]}\n" for e in range(20)))
     facts = study.seed_facts(tmp_path)
     assert facts["seed"] == 7 and facts["solved_at"] == 200 and not facts["stays_solved"]
     assert facts["evaluations_solved"] == 3  # 0.9 counts, 0.5 and 0.6 do not
     assert facts["late_eval_success"] == pytest.approx(0.45)
     assert (facts["first_success_episode"], facts["last_success_episode"], facts["successful_episodes"]) == (3, 12, 3)
+    assert facts["late_closest_cells"] == 13.5 and facts["late_closest_cells_sd"] == pytest.approx(13.62, abs=0.01)
     # Read as if stopped at 100 env steps: the first evaluation (0.0) and episodes 0-9 only.
     early = study.seed_facts(tmp_path, at=100)
     assert early["successful_episodes"] == 2 and early["last_success_episode"] == 4 and early["evaluations_solved"] == 0
+    assert early["late_closest_cells"] == 31  # the median of episodes 0-9 alone (40 ... 22)
 
 
 def test_comparison_shows_the_state_space_approach_where_no_run_has_a_maze_distance(tmp_path):
