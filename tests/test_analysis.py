@@ -167,7 +167,7 @@ def test_summary_tests_each_variant_against_the_first():
     assert results["same"]["solved_p"] == pytest.approx(1.0) and results["same"]["cells_visited_p"] == 1.0
 
 
-def test_study_reads_a_seeds_evaluations_and_successful_episodes(tmp_path):
+def test_study_reads_a_seeds_evaluations_and_successful_episodes(tmp_path, monkeypatch):
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import study
 
@@ -194,6 +194,9 @@ def test_study_reads_a_seeds_evaluations_and_successful_episodes(tmp_path):
     early = study.seed_facts(tmp_path, at=100)
     assert early["successful_episodes"] == 2 and early["last_success_episode"] == 4 and early["evaluations_solved"] == 0
     assert early["late_closest_cells"] == 31  # the median of episodes 0-9 alone (40 ... 22)
+    monkeypatch.setattr(study, "LATE_EPISODES", 8)  # the late window: the last 8 episodes, every one 5 cells away
+    late = study.seed_facts(tmp_path)
+    assert late["late_closest_cells"] == 5 and late["late_closest_cells_sd"] == 0
 
 
 def test_comparison_shows_the_state_space_approach_where_no_run_has_a_maze_distance(tmp_path):
